@@ -1,0 +1,1 @@
+"""The paper's complex grid world."""

@@ -1,0 +1,342 @@
+r"""The normal-gamma reward model of one task, state and action (SPEC section 2).
+
+The reward :math:`R(s, a)` has unknown mean :math:`M` and precision
+:math:`\lambda = 1/S^2`:
+
+.. math::
+
+    \lambda \sim \mathrm{Gamma}(\alpha, \mathrm{rate}=\beta), \qquad
+    M \mid \lambda \sim \mathcal N\!\left(\theta, \frac{1}{\tau\lambda}\right), \qquad
+    r_j \mid M, \lambda \sim \mathcal N\!\left(M, \frac{1}{\lambda}\right).
+
+Everything here is a pure function over NamedTuple pytrees whose fields are
+arrays of any common (broadcastable) shape, e.g. ``[tasks, states, actions]``;
+``jit``, ``vmap`` and ``scan`` apply directly. Functions respect the caller's
+floating-point precision. Public entry points check concrete arguments eagerly
+(:mod:`btlt_ppl._checks`); under tracing the checks are skipped.
+
+References
+----------
+M. H. DeGroot, *Optimal Statistical Decisions*, McGraw-Hill, 1970, section 9.6.
+J. Carroll and K. Seppi, "A Bayesian Technique for Task Localization in
+Multiple Goal Markov Decision Processes", ICMLA 2004.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpyro.distributions as dist
+
+from btlt_ppl._checks import (
+    check_broadcastable,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+)
+
+__all__ = [
+    "NormalGamma",
+    "RewardStats",
+    "add_reward",
+    "empty_stats",
+    "expected_variance",
+    "mean_marginal",
+    "mean_variance",
+    "merge_stats",
+    "posterior",
+    "precision_mean",
+    "precision_variance",
+    "predictive",
+    "reward_stats",
+]
+
+
+class NormalGamma(NamedTuple):
+    r"""Parameters of a normal-gamma law (DeGroot's parameterisation).
+
+    Parameters
+    ----------
+    theta : array
+        :math:`\theta`, the location of the mean :math:`M`.
+    tau : array
+        :math:`\tau > 0`, the precision multiplier of :math:`M` (pseudo-count).
+    alpha : array
+        :math:`\alpha > 0`, the shape of the precision :math:`\lambda`.
+    beta : array
+        :math:`\beta > 0`, the rate of the precision :math:`\lambda`.
+    """
+
+    theta: jnp.ndarray
+    tau: jnp.ndarray
+    alpha: jnp.ndarray
+    beta: jnp.ndarray
+
+    def validate(self) -> "NormalGamma":
+        """Check concrete parameters and return ``self``.
+
+        Raises
+        ------
+        ValueError
+            When ``theta`` is not finite, ``tau``, ``alpha`` or ``beta`` is not
+            finite and positive, or the four shapes do not broadcast.
+        """
+        check_finite("theta", self.theta)
+        check_positive("tau", self.tau)
+        check_positive("alpha", self.alpha)
+        check_positive("beta", self.beta)
+        check_broadcastable(("theta", "tau", "alpha", "beta"), *self)
+        return self
+
+
+class RewardStats(NamedTuple):
+    r"""Sufficient statistics of a set of rewards.
+
+    Parameters
+    ----------
+    count : array
+        :math:`n`, the number of rewards.
+    mean : array
+        :math:`\bar r`, their mean (0 when ``count`` is 0).
+    m2 : array
+        :math:`m_2 = \sum_j (r_j - \bar r)^2`, the sum of squared deviations.
+    """
+
+    count: jnp.ndarray
+    mean: jnp.ndarray
+    m2: jnp.ndarray
+
+    def validate(self) -> "RewardStats":
+        """Check concrete statistics and return ``self``.
+
+        Raises
+        ------
+        ValueError
+            When ``count`` or ``m2`` is negative or not finite, ``mean`` is not
+            finite, or the shapes do not broadcast.
+        """
+        check_nonnegative("count", self.count)
+        check_finite("mean", self.mean)
+        check_nonnegative("m2", self.m2)
+        check_broadcastable(("count", "mean", "m2"), *self)
+        return self
+
+
+def _float_dtype(*xs):
+    return jnp.result_type(float, *xs)
+
+
+def empty_stats(shape=(), dtype=None) -> RewardStats:
+    """Statistics of no rewards: ``count = mean = m2 = 0`` of the given shape."""
+    dtype = dtype or jnp.result_type(float)
+    zeros = jnp.zeros(shape, dtype)
+    return RewardStats(zeros, zeros, zeros)
+
+
+def reward_stats(rewards, axis: int = -1) -> RewardStats:
+    r"""Sufficient statistics of ``rewards`` along ``axis``.
+
+    .. math::
+
+        n = \#\{r_j\}, \qquad \bar r = \frac1n \sum_j r_j, \qquad
+        m_2 = \sum_j (r_j - \bar r)^2 .
+
+    The two-pass form (mean first, then deviations) is used because it is as
+    accurate as Welford's recursion for a batch held in memory.
+
+    Parameters
+    ----------
+    rewards : array
+        Finite rewards; the reduction runs over ``axis``.
+    axis : int
+        The axis holding the samples.
+
+    Returns
+    -------
+    RewardStats
+        With the shape of ``rewards`` less ``axis``.
+
+    Raises
+    ------
+    ValueError
+        When ``rewards`` holds a non-finite value or ``axis`` is out of range.
+    """
+    check_finite("rewards", rewards)
+    rewards = jnp.asarray(rewards)
+    rewards = rewards.astype(_float_dtype(rewards))
+    if rewards.ndim == 0:
+        raise ValueError("rewards must have at least one dimension (the sample axis)")
+    if not -rewards.ndim <= axis < rewards.ndim:
+        raise ValueError(f"axis must lie in [{-rewards.ndim}, {rewards.ndim}); got {axis}")
+    count = jnp.full(
+        rewards.shape[:axis % rewards.ndim] + rewards.shape[axis % rewards.ndim + 1:],
+        rewards.shape[axis],
+        rewards.dtype,
+    )
+    if rewards.shape[axis] == 0:
+        zeros = jnp.zeros_like(count)
+        return RewardStats(count, zeros, zeros)
+    mean = jnp.mean(rewards, axis=axis)
+    m2 = jnp.sum((rewards - jnp.expand_dims(mean, axis)) ** 2, axis=axis)
+    return RewardStats(count, mean, m2)
+
+
+def add_reward(stats: RewardStats, reward, weight=1) -> RewardStats:
+    r"""Add one reward to ``stats`` by Welford's recursion, elementwise.
+
+    .. math::
+
+        n' = n + 1, \qquad \bar r' = \bar r + \frac{r - \bar r}{n'}, \qquad
+        m_2' = m_2 + (r - \bar r)(r - \bar r').
+
+    Parameters
+    ----------
+    stats : RewardStats
+        The statistics so far.
+    reward : array
+        The new reward, broadcast against ``stats``.
+    weight : array of {0, 1}, optional
+        Where 0 the statistics are left unchanged (a masked update, so one
+        pair of a ``[states, actions]`` table can be updated without
+        indexing). Default 1.
+
+    Returns
+    -------
+    RewardStats
+    """
+    count, mean, m2 = stats
+    weight = jnp.asarray(weight, dtype=_float_dtype(mean))
+    new_count = count + weight
+    delta = reward - mean
+    # A masked entry keeps count 0 -> avoid 0/0 by dividing by max(n', 1).
+    new_mean = mean + weight * delta / jnp.maximum(new_count, 1)
+    new_m2 = m2 + weight * delta * (reward - new_mean)
+    return RewardStats(new_count, new_mean, new_m2)
+
+
+def merge_stats(a: RewardStats, b: RewardStats) -> RewardStats:
+    r"""Merge the statistics of two disjoint sets of rewards (Chan et al. 1979).
+
+    .. math::
+
+        n = n_a + n_b, \qquad \delta = \bar r_b - \bar r_a, \qquad
+        \bar r = \bar r_a + \delta \frac{n_b}{n}, \qquad
+        m_2 = m_{2,a} + m_{2,b} + \delta^2 \frac{n_a n_b}{n}.
+
+    The merge is exact: merging then adding equals adding everything at once.
+    """
+    count = a.count + b.count
+    delta = b.mean - a.mean
+    safe = jnp.maximum(count, 1)
+    mean = jnp.where(count > 0, a.mean + delta * (b.count / safe), 0.0)
+    m2 = a.m2 + b.m2 + delta**2 * (a.count * b.count / safe)
+    return RewardStats(count, mean, m2)
+
+
+def posterior(prior: NormalGamma, stats: RewardStats) -> NormalGamma:
+    r"""Conjugate normal-gamma update (DeGroot 1970, section 9.6).
+
+    .. math::
+
+        \theta' = \frac{\tau\theta + n\bar r}{\tau + n}, \quad
+        \tau' = \tau + n, \quad
+        \alpha' = \alpha + \frac n2, \quad
+        \beta' = \beta + \frac{m_2}{2} + \frac{\tau n (\bar r - \theta)^2}{2(\tau + n)}.
+
+    Parameters
+    ----------
+    prior : NormalGamma
+        Prior parameters, broadcast against ``stats``.
+    stats : RewardStats
+        Sufficient statistics of the observed rewards.
+
+    Returns
+    -------
+    NormalGamma
+        The posterior, of the broadcast shape.
+
+    Raises
+    ------
+    ValueError
+        When concrete prior parameters or statistics are invalid (see
+        :meth:`NormalGamma.validate` and :meth:`RewardStats.validate`), or the
+        prior and the statistics do not broadcast.
+    """
+    prior.validate()
+    stats.validate()
+    check_broadcastable(
+        ("prior.theta", "prior.tau", "prior.alpha", "prior.beta", "stats.count", "stats.mean", "stats.m2"),
+        *prior,
+        *stats,
+    )
+    theta, tau, alpha, beta = prior
+    n, rbar, m2 = stats
+    tau_post = tau + n
+    theta_post = (tau * theta + n * rbar) / tau_post
+    alpha_post = alpha + n / 2
+    beta_post = beta + m2 / 2 + tau * n * (rbar - theta) ** 2 / (2 * tau_post)
+    return NormalGamma(theta_post, tau_post, alpha_post, beta_post)
+
+
+def mean_marginal(ng: NormalGamma) -> dist.StudentT:
+    r"""Marginal law of the mean :math:`M`.
+
+    .. math::
+
+        M \sim t_{2\alpha}\!\left(\theta, \sqrt{\beta / (\alpha\tau)}\right).
+    """
+    ng.validate()
+    theta, tau, alpha, beta = ng
+    return dist.StudentT(2 * alpha, theta, jnp.sqrt(beta / (alpha * tau)))
+
+
+def predictive(ng: NormalGamma, num=1) -> dist.StudentT:
+    r"""Posterior predictive of the mean of ``num`` new rewards.
+
+    .. math::
+
+        \bar r_{\mathrm{new}} \sim t_{2\alpha}\!\left(\theta,
+        \sqrt{\frac{\beta}{\alpha}\left(\frac1\tau + \frac1{\mathrm{num}}\right)}\right);
+
+    with ``num = 1`` the scale is :math:`\sqrt{\beta(\tau+1)/(\alpha\tau)}`, the
+    predictive of one new reward.
+
+    Raises
+    ------
+    ValueError
+        When a concrete ``num`` is not positive.
+    """
+    ng.validate()
+    check_positive("num", num)
+    theta, tau, alpha, beta = ng
+    return dist.StudentT(2 * alpha, theta, jnp.sqrt(beta / alpha * (1 / tau + 1 / num)))
+
+
+def mean_variance(ng: NormalGamma):
+    r"""Posterior variance of the mean, :math:`\mathrm{Var}[M] = \beta / (\tau(\alpha - 1))`.
+
+    Infinite where :math:`\alpha \le 1`.
+    """
+    _, tau, alpha, beta = ng
+    return jnp.where(alpha > 1, beta / (tau * jnp.where(alpha > 1, alpha - 1, 1)), jnp.inf)
+
+
+def expected_variance(ng: NormalGamma):
+    r"""Expected reward variance, :math:`E[S^2] = E[1/\lambda] = \beta / (\alpha - 1)`.
+
+    Infinite where :math:`\alpha \le 1`.
+    """
+    _, _, alpha, beta = ng
+    return jnp.where(alpha > 1, beta / jnp.where(alpha > 1, alpha - 1, 1), jnp.inf)
+
+
+def precision_mean(ng: NormalGamma):
+    r""":math:`E[\lambda] = \alpha / \beta`."""
+    return ng.alpha / ng.beta
+
+
+def precision_variance(ng: NormalGamma):
+    r""":math:`\mathrm{Var}[\lambda] = \alpha / \beta^2`."""
+    return ng.alpha / ng.beta**2
+

@@ -1,0 +1,167 @@
+r"""Priors for the normal-gamma reward model and for the task identity (SPEC sections 2-3).
+
+The paper draws the prior of :math:`M(s, a)` empirically, from the other pairs
+of the same task (the first task) or from the same pair in the other library
+tasks (better as the library grows). All empirical priors here are
+*moment-matched*: the prior mean and the prior expected reward variance equal
+empirical moments, and the strength is a documented pseudo-count.
+
+Pseudo-counts. A normal-gamma prior with parameters :math:`(\theta, \tau,
+\alpha, \beta)` is worth :math:`\tau` rewards for the mean and :math:`2\alpha`
+rewards for the variance: after :math:`n` rewards the posterior mean is
+:math:`(\tau\theta + n\bar r)/(\tau + n)`. The defaults, ``tau = 1`` and
+``alpha = 2``, make the prior worth one reward for the mean (so a single
+observation already moves :math:`E[M_k]` half-way) and give the smallest
+integer shape for which :math:`E[S^2] = \beta/(\alpha - 1)` is finite.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from btlt_ppl._checks import check_nonnegative, check_positive, concrete
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance
+
+__all__ = [
+    "across_library_prior",
+    "subjective_prior",
+    "task_frequency_log_prior",
+    "within_task_prior",
+]
+
+#: Floor of the empirical reward variance, so that a pair whose rewards are all
+#: equal (a wall, a turn) still has a proper gamma prior on its precision
+#: (beta > 0). It is the variance of a reward known to about 1e-3.
+MIN_VARIANCE = 1e-6
+
+
+def subjective_prior(theta=0.0, tau=1.0, alpha=2.0, beta=1.0, shape=()) -> NormalGamma:
+    r"""A user-given normal-gamma prior, broadcast to ``shape``.
+
+    .. math::
+
+        \lambda \sim \mathrm{Gamma}(\alpha, \beta), \qquad
+        M \mid \lambda \sim \mathcal N(\theta, 1/(\tau\lambda)).
+
+    Raises
+    ------
+    ValueError
+        When ``tau``, ``alpha`` or ``beta`` is not positive or ``theta`` not finite.
+    """
+    ng = NormalGamma(*(jnp.asarray(v, dtype=jnp.result_type(float)) for v in (theta, tau, alpha, beta)))
+    ng.validate()
+    return NormalGamma(*(jnp.broadcast_to(v, jnp.broadcast_shapes(jnp.shape(v), shape)) for v in ng))
+
+
+def _moment_matched(mean, variance, tau, alpha) -> NormalGamma:
+    r"""Normal-gamma with :math:`\theta` = ``mean`` and :math:`E[S^2]` = ``variance``."""
+    check_positive("tau", tau)
+    check_positive("alpha", alpha)
+    a = concrete(alpha)
+    if a is not None and (a <= 1).any():
+        raise ValueError(f"alpha must be > 1 so that E[S^2] is finite; got {alpha!r}")
+    variance = jnp.maximum(variance, MIN_VARIANCE)
+    tau = jnp.broadcast_to(jnp.asarray(tau, mean.dtype), mean.shape)
+    alpha = jnp.broadcast_to(jnp.asarray(alpha, mean.dtype), mean.shape)
+    return NormalGamma(mean, tau, alpha, (alpha - 1) * variance)
+
+
+def within_task_prior(stats: RewardStats, tau=1.0, alpha=2.0, axes=(-2, -1)) -> NormalGamma:
+    r"""Leave-one-out empirical prior from the other pairs of the same task.
+
+    For each pair :math:`p`, pool the rewards of every *other* pair of the task
+    (the statistics over ``axes`` merged exactly, with pair :math:`p` removed by
+    the inverse of Chan's merge) into :math:`(n_{-p}, \bar r_{-p}, m_{2,-p})`;
+    then
+
+    .. math::
+
+        \theta_p = \bar r_{-p}, \qquad
+        E[S_p^2] = \frac{\beta_p}{\alpha - 1} = \frac{m_{2,-p}}{n_{-p} - 1}, \qquad
+        \tau_p = \tau .
+
+    Parameters
+    ----------
+    stats : RewardStats
+        The task's statistics, pairs over ``axes`` (default the last two,
+        ``[..., states, actions]``).
+    tau, alpha : float
+        Pseudo-counts (module docstring).
+    axes : tuple of int
+        The axes that index pairs.
+    """
+    stats.validate()
+    n, rbar, m2 = (jnp.asarray(x, dtype=jnp.result_type(float, x)) for x in stats)
+    total_n = jnp.sum(n, axis=axes, keepdims=True)
+    total_sum = jnp.sum(n * rbar, axis=axes, keepdims=True)
+    total_mean = total_sum / jnp.maximum(total_n, 1)
+    total_m2 = jnp.sum(m2 + n * (rbar - total_mean) ** 2, axis=axes, keepdims=True)
+    loo_n = total_n - n
+    safe = jnp.maximum(loo_n, 1)
+    loo_mean = (total_sum - n * rbar) / safe
+    # Inverse of Chan's merge: M2_total = M2_loo + m2_p + delta^2 n_loo n_p / N.
+    delta = rbar - loo_mean
+    loo_m2 = total_m2 - m2 - delta**2 * loo_n * n / jnp.maximum(total_n, 1)
+    loo_var = jnp.maximum(loo_m2, 0) / jnp.maximum(loo_n - 1, 1)
+    return _moment_matched(loo_mean, loo_var, tau, alpha)
+
+
+def across_library_prior(library: NormalGamma, tau=1.0, alpha=2.0, axis: int = 0) -> NormalGamma:
+    r"""Empirical prior for a target pair from the same pair in every library task.
+
+    With library posteriors :math:`(\theta_i, \tau_i, \alpha_i, \beta_i)` of
+    tasks :math:`i = 1..n` for one pair,
+
+    .. math::
+
+        \theta_0 = \frac1n\sum_i \theta_i, \qquad
+        E[S_0^2] = \frac1n\sum_i E[S_i^2] + \frac1n\sum_i(\theta_i - \theta_0)^2,
+        \qquad \tau_0 = \tau,\ \alpha_0 = \alpha,\
+        \beta_0 = (\alpha - 1) E[S_0^2].
+
+    :math:`E[S_0^2]` is the variance of one reward of the pair in a task drawn
+    at random from the library (law of total variance), so the prior neither
+    trusts one task's noise level nor ignores the spread of the means. Pairs on
+    which the tasks agree (walls, backward moves) get a small variance, hence a
+    tight prior; goal pairs a wide one. ``tau`` is the pseudo-count of the mean
+    (module docstring); the validation suites sweep it as :math:`\tau_0`.
+
+    Parameters
+    ----------
+    library : NormalGamma
+        Library posteriors with the task axis at ``axis``; every ``alpha_i > 1``.
+    """
+    library.validate()
+    alpha_lib = concrete(library.alpha)
+    if alpha_lib is not None and (alpha_lib <= 1).any():
+        raise ValueError("library alpha must be > 1 everywhere, where E[S^2] is defined")
+    theta0 = jnp.mean(library.theta, axis=axis)
+    spread = jnp.mean((library.theta - jnp.expand_dims(theta0, axis)) ** 2, axis=axis)
+    variance = jnp.mean(expected_variance(library), axis=axis) + spread
+    return _moment_matched(theta0, variance, tau, alpha)
+
+
+def task_frequency_log_prior(counts, concentration=1.0):
+    r"""Log prior over library tasks from how often each has been met.
+
+    The posterior predictive of a Dirichlet(:math:`c`) with the observed counts
+    :math:`m_i` of each task:
+
+    .. math::
+
+        \log P(T_i) = \log\frac{m_i + c}{\sum_j (m_j + c)} .
+
+    ``concentration = 1`` is Laplace's rule; with no counts the prior is uniform.
+
+    Raises
+    ------
+    ValueError
+        When a count is negative or the concentration is not positive.
+    """
+    check_nonnegative("counts", counts)
+    check_positive("concentration", concentration)
+    counts = jnp.asarray(counts, dtype=jnp.result_type(float))
+    if counts.ndim != 1 or counts.shape[0] == 0:
+        raise ValueError(f"counts must be a non-empty 1-D array of task counts; got shape {counts.shape}")
+    weights = counts + concentration
+    return jnp.log(weights) - jnp.log(jnp.sum(weights))

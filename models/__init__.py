@@ -1,0 +1,1 @@
+"""NumPyro models of btlt_ppl (installed as ``btlt_ppl.models``)."""

@@ -1,0 +1,1 @@
+"""One module per figure of the paper (installed as ``btlt_ppl.paper_figures``)."""
