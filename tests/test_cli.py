@@ -1,0 +1,52 @@
+"""The ``btlt`` command line: the conjugacy table, the interim report and their exit codes."""
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from btlt_ppl import cli
+from btlt_ppl.validation._result import all_passed, load_result, make_result
+
+runner = CliRunner()
+
+
+def test_conjugacy_prints_the_table_saves_it_and_exits_zero(tmp_path):
+    result = runner.invoke(cli.app, ["conjugacy", "--seed", "0", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "conjugacy/normal_gamma/heavy_tailed (PASS)" in result.output
+    assert all_passed(load_result(tmp_path / "conjugacy.nc"))
+
+
+@pytest.fixture
+def failing_suite(monkeypatch):
+    failing = xr.DataTree.from_dict(
+        {"normal_gamma/normal": make_result("demo", {"z": (("q",), np.array([9.0]))}, {"z_below_4": False}, {})}
+    )
+    monkeypatch.setattr(cli, "_conjugacy_result", lambda seed: failing)
+
+
+def test_conjugacy_exits_non_zero_when_a_check_fails(failing_suite):
+    result = runner.invoke(cli.app, ["conjugacy"])
+    assert result.exit_code == 1
+    assert "z_below_4" in result.output
+
+
+def test_report_writes_a_folder_and_refuses_to_overwrite_it(tmp_path, failing_suite):
+    out = tmp_path / "report"
+    first = runner.invoke(cli.app, ["report", "--out", str(out)])
+    # The report is written even when a check fails, and the failure sets the exit code.
+    assert first.exit_code == 1
+    assert sorted(p.name for p in out.iterdir()) == ["conjugacy.nc", "index.md"]
+    assert "[ ] z_below_4" in (out / "index.md").read_text()
+
+    (out / "index.md").write_text("old")
+    refused = runner.invoke(cli.app, ["report", "--out", str(out)])
+    assert refused.exit_code == 2 and "--force" in refused.output
+    assert (out / "index.md").read_text() == "old"
+
+    forced = runner.invoke(cli.app, ["report", "--out", str(out), "--force"])
+    assert forced.exit_code == 1
+    assert (out / "index.md").read_text() != "old"
+    # Nothing but the report is left beside it.
+    assert [p.name for p in tmp_path.iterdir()] == ["report"]

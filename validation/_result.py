@@ -1,0 +1,153 @@
+"""Labelled results shared by every validation suite (posteriordb style).
+
+A result is an :class:`xarray.Dataset`:
+
+- data variables hold the figures of merit (exact value, estimate, MCSE, ...)
+  over named dimensions;
+- the boolean data variable ``check_passed`` over the dimension ``check``
+  holds the named pass/fail checks (``z_below_4``, ``r_hat_below_1_01``, ...;
+  xarray forbids a data variable named like its dimension, hence the two
+  names): ``ds.check_passed.sel(check="z_below_4")``;
+- ``attrs`` hold ``name`` (the suite and case), ``passed`` (``1`` when every
+  check holds, else ``0``), ``settings`` (the inference settings and seed) and
+  ``versions`` (of the packages that produced it).
+
+netCDF attributes cannot hold booleans or dictionaries, so ``passed`` is an
+int and ``settings`` and ``versions`` are JSON strings (decode them with
+:func:`result_settings`). A run of several cases is an :class:`xarray.DataTree`
+whose nodes are such Datasets; :func:`all_passed`, :func:`failed_checks`,
+:func:`save_result` and :func:`load_result` accept either.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+__all__ = [
+    "all_passed",
+    "failed_checks",
+    "format_result",
+    "load_result",
+    "make_result",
+    "result_settings",
+    "save_result",
+]
+
+_ENGINE = "h5netcdf"
+_VERSIONED = ("btlt-ppl", "jax", "numpyro", "arviz", "xarray")
+
+
+def _versions() -> dict[str, str]:
+    def one(package):
+        try:
+            return version(package)
+        except PackageNotFoundError:
+            return "not installed"
+
+    return {package: one(package) for package in _VERSIONED}
+
+
+def make_result(name: str, data_vars: dict, checks: dict[str, bool], settings: dict, coords=None) -> xr.Dataset:
+    """Build a labelled result.
+
+    Parameters
+    ----------
+    name : str
+        Suite and case, e.g. ``"conjugacy/normal_gamma/normal"``.
+    data_vars, coords : dict
+        As for :class:`xarray.Dataset`: ``name -> (dims, values)`` or DataArrays.
+    checks : dict of str to bool
+        Named pass/fail checks, stored as the boolean variable ``check_passed``.
+    settings : dict
+        JSON-serialisable settings (seed, sizes, prior, ...).
+
+    Raises
+    ------
+    ValueError
+        When ``checks`` is empty or ``data_vars`` already uses ``check`` or ``check_passed``.
+    """
+    if not checks:
+        raise ValueError("checks must name at least one pass/fail check")
+    if {"check", "check_passed"} & set(data_vars):
+        raise ValueError("data_vars must not use the names 'check' and 'check_passed', which hold the checks")
+    ds = xr.Dataset(data_vars, coords=coords)
+    ds["check_passed"] = ("check", np.array([bool(v) for v in checks.values()]))
+    ds = ds.assign_coords(check=list(checks))
+    ds.attrs.update(
+        name=name,
+        passed=int(all(checks.values())),
+        settings=json.dumps(settings, sort_keys=True),
+        versions=json.dumps(_versions(), sort_keys=True),
+    )
+    return ds
+
+
+def result_settings(ds: xr.Dataset) -> dict:
+    """The settings of a result, decoded from their JSON attribute."""
+    return json.loads(ds.attrs["settings"])
+
+
+def _results(result):
+    """``(path, Dataset)`` for every node of ``result`` that holds checks."""
+    if isinstance(result, xr.Dataset):
+        return [("", result)]
+    return [(node.path, node.to_dataset()) for node in result.subtree if "check_passed" in node.data_vars]
+
+
+def failed_checks(result) -> list[str]:
+    """Names of the checks that fail, prefixed by the node path for a DataTree."""
+    return [
+        f"{path}:{name}" if path else str(name)
+        for path, ds in _results(result)
+        for name, ok in zip(ds["check"].values, ds["check_passed"].values)
+        if not ok
+    ]
+
+
+def all_passed(result) -> bool:
+    """Whether every check of a Dataset or of every node of a DataTree holds."""
+    return bool(_results(result)) and not failed_checks(result)
+
+
+def save_result(result, path) -> Path:
+    """Write a Dataset or DataTree to netCDF atomically (``path.tmp``, then rename).
+
+    A reader never sees a half-written file: the rename is atomic on one
+    file system.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    result.to_netcdf(tmp, engine=_ENGINE)
+    os.replace(tmp, path)
+    return path
+
+
+def load_result(path):
+    """Read a result written by :func:`save_result`: a Dataset, or a DataTree when it has groups."""
+    with xr.open_datatree(path, engine=_ENGINE) as tree:
+        tree = tree.load()
+    return tree.to_dataset() if not tree.children else tree
+
+
+def _format_dataset(ds: xr.Dataset) -> list[str]:
+    lines = [f"== {ds.attrs.get('name', '')} ({'PASS' if ds.attrs.get('passed') else 'FAIL'})"]
+    for dim in (d for d in ds.dims if d != "check"):
+        names = [v for v in ds.data_vars if ds[v].dims == (dim,)]
+        header = [dim] + names
+        rows = [[str(c)] + [f"{ds[v].values[i]:.6g}" for v in names] for i, c in enumerate(ds[dim].values)]
+        widths = [max(len(r[j]) for r in [header] + rows) for j in range(len(header))]
+        lines += ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in [header] + rows]
+        lines.append("")
+    lines += [f"  [{'x' if ok else ' '}] {name}" for name, ok in zip(ds["check"].values, ds["check_passed"].values)]
+    return lines
+
+
+def format_result(result) -> str:
+    """A plain-text table of every one-dimensional variable and every check."""
+    return "\n".join(line for _, ds in _results(result) for line in _format_dataset(ds) + [""])

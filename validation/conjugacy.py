@@ -1,0 +1,233 @@
+r"""Exact-versus-MCMC conjugacy suite (SPEC section 6).
+
+NUTS draws from :func:`btlt_ppl.models.normal_gamma.normal_gamma_model` are
+compared with the closed-form posterior :func:`btlt_ppl.posterior`. For each
+quantity :math:`q` the estimate is the mean of a function :math:`f` of the draws
+
+=============  ===========================  ==============================
+quantity       exact                        :math:`f` of a draw
+=============  ===========================  ==============================
+``mean_M``     :math:`\theta'`              :math:`M`
+``var_M``      :math:`\beta'/(\tau'(\alpha'-1))`  :math:`(M - \bar M)^2`
+``mean_lambda``  :math:`\alpha'/\beta'`     :math:`\lambda`
+``var_lambda``   :math:`\alpha'/\beta'^2`   :math:`(\lambda - \bar\lambda)^2`
+``mean_S2``    :math:`\beta'/(\alpha'-1)`   :math:`1/\lambda`
+=============  ===========================  ==============================
+
+and :math:`z = (\hat q - q)/\mathrm{MCSE}`, with the MCSE, ESS and R-hat of
+:math:`f` from ArviZ (``az.mcse(method="mean")``, ``az.ess(method="mean")``,
+rank-normalised split ``az.rhat``). For a variance, :math:`f` is centred on the
+sample mean and the MCSE is that of the mean of the squared deviations; the
+centring's own error changes the estimate by :math:`O(1/\mathrm{ESS})`, far
+below one MCSE (:math:`O(1/\sqrt{\mathrm{ESS}})`).
+
+Alongside, Kolmogorov-Smirnov tests compare draws, thinned to about one per
+effective sample, with the exact marginals: Student-t for :math:`M`
+(:func:`btlt_ppl.mean_marginal`) and Gamma for :math:`\lambda`.
+
+False-alarm rates of the checks on a correct posterior: :math:`|z| \le 4` fails
+with probability :math:`6.3 \times 10^{-5}` per quantity (normal tail), the KS
+test with probability ``KS_LEVEL`` = 0.001 per marginal; over the five
+quantities, two marginals and three datasets of :func:`run_conjugacy` that is
+about 0.7 % at most for a fresh seed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import arviz as az
+import jax
+import numpy as np
+import xarray as xr
+from scipy import stats
+
+from btlt_ppl.models.normal_gamma import sample_nuts
+from btlt_ppl.normal_gamma import (
+    NormalGamma,
+    expected_variance,
+    mean_marginal,
+    mean_variance,
+    posterior,
+    precision_mean,
+    precision_variance,
+    reward_stats,
+)
+from btlt_ppl.validation._result import make_result
+from btlt_ppl.validation.datasets import DATASETS, make_dataset
+
+__all__ = ["DEFAULT_PRIOR", "KS_LEVEL", "QUANTITIES", "SUITES", "normal_gamma_conjugacy", "run_conjugacy"]
+
+#: Prior of the suite. Its mean (5) lies far from every dataset's (about 0 or
+#: 1), so the shrinkage term of beta' is large (about 12 for 50 rewards) and a
+#: posterior that drops it is many MCSEs off in Var[M], E[lambda] and E[S^2].
+DEFAULT_PRIOR = NormalGamma(5.0, 1.0, 2.0, 1.0)
+
+QUANTITIES = ("mean_M", "var_M", "mean_lambda", "var_lambda", "mean_S2")
+
+#: Level of the KS tests: the false-alarm rate per marginal.
+KS_LEVEL = 1e-3
+Z_MAX = 4.0
+R_HAT_MAX = 1.01
+ESS_MIN = 400
+
+_SAMPLE_DIMS = ("chain", "draw")
+
+
+def _exact(ng: NormalGamma) -> np.ndarray:
+    values = (ng.theta, mean_variance(ng), precision_mean(ng), precision_variance(ng), expected_variance(ng))
+    return np.array([float(v) for v in values])
+
+
+def _functionals(samples: dict) -> xr.Dataset:
+    """Per-draw functions whose means estimate :data:`QUANTITIES`."""
+    m = np.asarray(samples["mean"])
+    lam = np.asarray(samples["precision"])
+    values = (m, (m - m.mean()) ** 2, lam, (lam - lam.mean()) ** 2, np.asarray(samples["variance"]))
+    return xr.Dataset({q: (_SAMPLE_DIMS, v) for q, v in zip(QUANTITIES, values)})
+
+
+def _stacked(ds: xr.Dataset) -> np.ndarray:
+    return np.array([float(ds[q]) for q in QUANTITIES])
+
+
+def _ks(samples: dict, ng: NormalGamma) -> tuple[np.ndarray, np.ndarray, int]:
+    """KS statistics and p-values of ``M`` and ``lambda`` draws against the exact marginals."""
+    draws = xr.Dataset({k: (_SAMPLE_DIMS, np.asarray(samples[k])) for k in ("mean", "precision")})
+    ess_bulk = az.ess(draws, sample_dims=list(_SAMPLE_DIMS), method="bulk")
+    total = draws.sizes["chain"] * draws.sizes["draw"]
+    # KS assumes independent draws: keep about one per effective sample.
+    stride = max(1, math.ceil(total / min(float(ess_bulk[k]) for k in draws.data_vars)))
+    t = mean_marginal(ng)
+    exact_cdfs = {
+        "mean": stats.t(float(t.df), float(t.loc), float(t.scale)).cdf,
+        "precision": stats.gamma(float(ng.alpha), scale=1 / float(ng.beta)).cdf,
+    }
+    results = [stats.kstest(draws[k].values[:, ::stride].ravel(), cdf) for k, cdf in exact_cdfs.items()]
+    return np.array([r.statistic for r in results]), np.array([r.pvalue for r in results]), stride
+
+
+def _check_count(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    return int(value)
+
+
+def normal_gamma_conjugacy(
+    rewards,
+    prior: NormalGamma = DEFAULT_PRIOR,
+    *,
+    num_warmup: int = 1000,
+    num_samples: int = 1000,
+    num_chains: int = 2,
+    num_rewards: int = 50,
+    seed: int = 0,
+    posterior_fn=posterior,
+) -> xr.Dataset:
+    """Compare NUTS on the normal-gamma model with ``posterior_fn`` on one dataset.
+
+    Parameters
+    ----------
+    rewards : str or array of shape ``[n]``
+        A dataset name of :data:`btlt_ppl.validation.datasets.DATASETS`
+        (generated with ``seed`` and ``num_rewards``) or the rewards themselves.
+    prior : NormalGamma
+        Scalar prior; the default is far from the data (:data:`DEFAULT_PRIOR`).
+    num_warmup, num_samples, num_chains : int
+        NUTS settings.
+    seed : int
+        Seeds the dataset and the NUTS key.
+    posterior_fn : callable
+        ``(prior, stats) -> NormalGamma``, the closed form under test; a wrong
+        one must make the suite fail.
+
+    Returns
+    -------
+    xarray.Dataset
+        A labelled result (:mod:`btlt_ppl.validation._result`): ``exact``,
+        ``estimate``, ``mcse``, ``z``, ``r_hat`` and ``ess`` over ``quantity``;
+        ``ks_statistic`` and ``ks_pvalue`` over ``marginal``; the exact
+        ``posterior`` over ``param``; ``num_divergent``; checks ``z_below_4``,
+        ``r_hat_below_1_01``, ``ess_above_400``, ``ks_pvalue_above_0_001`` and
+        ``no_divergences``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown dataset name, non-positive sizes, rewards that are not a
+        finite 1-D array, or an invalid prior.
+    """
+    sizes = dict(num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains)
+    sizes = {k: _check_count(k, v) for k, v in sizes.items()}
+    name = rewards if isinstance(rewards, str) else "custom"
+    if isinstance(rewards, str):
+        rewards = make_dataset(rewards, seed, num_rewards)
+    rewards = np.asarray(rewards, dtype=float)
+    if rewards.ndim != 1 or rewards.size == 0:
+        raise ValueError(f"rewards must be a non-empty 1-D array; got shape {rewards.shape}")
+    prior = NormalGamma(*(np.asarray(v, dtype=float) for v in prior)).validate()
+    if any(np.ndim(v) for v in prior):
+        raise ValueError("prior must hold scalar parameters")
+    exact_ng = posterior_fn(prior, reward_stats(rewards))
+    samples = sample_nuts(jax.random.key(seed), prior, rewards, **sizes)
+
+    draws = _functionals(samples)
+    exact = _exact(exact_ng)
+    estimate = _stacked(draws.mean(_SAMPLE_DIMS))
+    dims = list(_SAMPLE_DIMS)
+    mcse = _stacked(az.mcse(draws, sample_dims=dims, method="mean"))
+    ess = _stacked(az.ess(draws, sample_dims=dims, method="mean"))
+    r_hat = _stacked(az.rhat(draws, sample_dims=dims))
+    z = (estimate - exact) / mcse
+    ks_statistic, ks_pvalue, stride = _ks(samples, exact_ng)
+    num_divergent = int(np.sum(samples["diverging"]))
+
+    checks = {
+        "z_below_4": bool(np.all(np.abs(z) <= Z_MAX)),
+        "r_hat_below_1_01": bool(np.all(r_hat < R_HAT_MAX)),
+        "ess_above_400": bool(np.all(ess > ESS_MIN)),
+        "ks_pvalue_above_0_001": bool(np.all(ks_pvalue > KS_LEVEL)),
+        "no_divergences": num_divergent == 0,
+    }
+    settings = dict(
+        dataset=name,
+        num_rewards=int(rewards.size),
+        prior=dict(zip(NormalGamma._fields, (float(v) for v in prior))),
+        seed=seed,
+        posterior_fn=getattr(posterior_fn, "__qualname__", repr(posterior_fn)),
+        ks_level=KS_LEVEL,
+        ks_thinning=stride,
+        **sizes,
+    )
+    q, marg = ("quantity",), ("marginal",)
+    data_vars = dict(
+        exact=(q, exact), estimate=(q, estimate), mcse=(q, mcse), z=(q, z), r_hat=(q, r_hat), ess=(q, ess),
+        ks_statistic=(marg, ks_statistic), ks_pvalue=(marg, ks_pvalue),
+        posterior=(("param",), np.array([float(v) for v in exact_ng])),
+        num_divergent=((), num_divergent),
+    )
+    coords = dict(quantity=list(QUANTITIES), marginal=["M", "lambda"], param=list(NormalGamma._fields))
+    return make_result(f"conjugacy/normal_gamma/{name}", data_vars, checks, settings, coords)
+
+
+def _normal_gamma_suite(seed: int, **sizes) -> dict[str, xr.Dataset]:
+    return {name: normal_gamma_conjugacy(name, seed=seed, **sizes) for name in DATASETS}
+
+
+#: Suite name -> ``(seed, **sizes) -> {case: labelled result}``. Every model
+#: checked exact-versus-MCMC registers here (the task-identity model next).
+SUITES = {"normal_gamma": _normal_gamma_suite}
+
+
+def run_conjugacy(seed: int = 0, num_warmup: int = 1000, num_samples: int = 1000, num_chains: int = 2) -> xr.DataTree:
+    """Run every conjugacy suite on every dataset.
+
+    Returns
+    -------
+    xarray.DataTree
+        One node per ``suite/case``, each a labelled result.
+    """
+    sizes = dict(num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains)
+    return xr.DataTree.from_dict(
+        {f"{suite}/{case}": ds for suite, run in SUITES.items() for case, ds in run(seed, **sizes).items()}
+    )
