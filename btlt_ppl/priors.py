@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from btlt_ppl._checks import check_nonnegative, check_positive, concrete
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance
 
 __all__ = [
     "across_library_prior",
@@ -106,7 +106,9 @@ def within_task_prior(stats: RewardStats, tau=1.0, alpha=2.0, axes=(-2, -1)) -> 
     return _moment_matched(loo_mean, loo_var, tau, alpha)
 
 
-def across_library_prior(library: NormalGamma, tau=1.0, alpha=2.0, axis: int = 0) -> NormalGamma:
+def across_library_prior(
+    library: NormalGamma, tau="moment", alpha=2.0, axis: int = 0, tau_range=(1e-2, 1e4)
+) -> NormalGamma:
     r"""Empirical prior for a target pair from the same pair in every library task.
 
     With library posteriors :math:`(\theta_i, \tau_i, \alpha_i, \beta_i)` of
@@ -115,29 +117,50 @@ def across_library_prior(library: NormalGamma, tau=1.0, alpha=2.0, axis: int = 0
     .. math::
 
         \theta_0 = \frac1n\sum_i \theta_i, \qquad
-        E[S_0^2] = \frac1n\sum_i E[S_i^2] + \frac1n\sum_i(\theta_i - \theta_0)^2,
-        \qquad \tau_0 = \tau,\ \alpha_0 = \alpha,\
-        \beta_0 = (\alpha - 1) E[S_0^2].
+        E[S_0^2] = \frac1n\sum_i E[S_i^2], \qquad
+        v_0 = \frac1n\sum_i(\theta_i - \theta_0)^2 + \frac1n\sum_i \mathrm{Var}[M_i],
 
-    :math:`E[S_0^2]` is the variance of one reward of the pair in a task drawn
-    at random from the library (law of total variance), so the prior neither
-    trusts one task's noise level nor ignores the spread of the means. Pairs on
-    which the tasks agree (walls, backward moves) get a small variance, hence a
-    tight prior; goal pairs a wide one. ``tau`` is the pseudo-count of the mean
-    (module docstring); the validation suites sweep it as :math:`\tau_0`.
+    :math:`\alpha_0 = \alpha` and :math:`\beta_0 = (\alpha - 1) E[S_0^2]`, so
+    the prior's expected reward variance is the library's average.
+
+    The pseudo-count :math:`\tau_0`:
+
+    - ``tau="moment"`` (default) moment-matches the spread of the means as
+      well: the prior variance of the mean, :math:`\mathrm{Var}[M] =
+      E[S^2]/\tau_0`, equals :math:`v_0`, the variance of a pair's mean across
+      the library, so :math:`\tau_0 = E[S_0^2] / v_0`, clipped to
+      ``tau_range``. Pairs on which the tasks agree (walls, backward moves,
+      rare slips) get a large :math:`\tau_0`, a strong prior; goal pairs,
+      whose means differ between tasks, a weak one: the paper's "strong priors
+      on uniform payoffs, weaker priors on other states".
+    - a number uses that pseudo-count everywhere (the validation suites sweep
+      it as :math:`\tau_0`).
 
     Parameters
     ----------
     library : NormalGamma
         Library posteriors with the task axis at ``axis``; every ``alpha_i > 1``.
+    tau : "moment" or float
+        The pseudo-count rule.
+    alpha : float
+        Shape of the prior precision (> 1).
+    tau_range : (float, float)
+        Clip of the moment-matched pseudo-count.
     """
     library.validate()
     alpha_lib = concrete(library.alpha)
     if alpha_lib is not None and (alpha_lib <= 1).any():
         raise ValueError("library alpha must be > 1 everywhere, where E[S^2] is defined")
     theta0 = jnp.mean(library.theta, axis=axis)
-    spread = jnp.mean((library.theta - jnp.expand_dims(theta0, axis)) ** 2, axis=axis)
-    variance = jnp.mean(expected_variance(library), axis=axis) + spread
+    variance = jnp.mean(expected_variance(library), axis=axis)
+    if isinstance(tau, str):
+        if tau != "moment":
+            raise ValueError(f"tau must be 'moment' or a positive number; got {tau!r}")
+        low, high = tau_range
+        check_positive("tau_range", jnp.asarray([low, high - low]))
+        spread = jnp.mean((library.theta - jnp.expand_dims(theta0, axis)) ** 2, axis=axis)
+        spread = spread + jnp.mean(mean_variance(library), axis=axis)
+        tau = jnp.clip(jnp.maximum(variance, MIN_VARIANCE) / spread, low, high)
     return _moment_matched(theta0, variance, tau, alpha)
 
 

@@ -1,0 +1,354 @@
+r"""The task library: thoroughly learned tasks of one MGMDP (SPEC sections 1, 4).
+
+A library task is "thoroughly learned": many reward samples of every
+state-action pair, turned into a normal-gamma posterior per pair, and a policy
+(Q*-values from value iteration on the exact model). All tasks share the
+world's states, actions and transition probabilities (the MGMDP property); they
+differ only in their reward parameters.
+
+File format (netCDF4 through h5netcdf, ``format = "btlt_ppl.TaskLibrary"``,
+``format_version = 1``):
+
+========================  =======================  ==================================
+variable                  dims                     meaning
+========================  =======================  ==================================
+theta, tau, alpha, beta   task, state, action      normal-gamma posterior per pair
+q_values                  task, state, action      Q* of each task
+counts                    task                     how often each task has been met
+slip                      (scalar)                 the world's slip, shared by all tasks
+goal_mean, goal_std       task, goal               each task's goal rewards
+goal_active               task, goal               which goal cells pay in each task
+========================  =======================  ==================================
+
+Attributes hold the grid (``width``, ``height``, ``goals`` and ``absorbing`` as
+JSON), the task ``names`` (JSON) and ``samples_per_pair``. Writes are atomic
+(a temporary file in the same folder, then :func:`os.replace`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from btlt_ppl._checks import check_positive
+from btlt_ppl.agents import value_iteration
+from btlt_ppl.envs.grid import EnvParams, EnvState, GridWorld
+from btlt_ppl.envs.suites import TaskSuite
+from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.priors import subjective_prior, task_frequency_log_prior
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "TaskLibrary", "build_library", "sample_pair_rewards"]
+
+FORMAT = "btlt_ppl.TaskLibrary"
+FORMAT_VERSION = 1
+
+#: The subjective prior of every library pair before its samples: one
+#: pseudo-reward at 0 for the mean and a weak gamma on the precision whose
+#: E[S^2] = beta/(alpha-1) = 0.01 keeps deterministic pairs (walls, turns)
+#: proper, with a reward sd of order 0.1/sqrt(n) after n samples.
+DEFAULT_LIBRARY_PRIOR = dict(theta=0.0, tau=1.0, alpha=2.0, beta=0.01)
+
+
+def _as_numpy(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+@dataclass(frozen=True, eq=False)
+class TaskLibrary:
+    """A library of learned tasks of one MGMDP.
+
+    Parameters
+    ----------
+    world : GridWorld
+        The shared static world.
+    tasks : EnvParams
+        The tasks' reward parameters, stacked with a leading task axis.
+    posterior : NormalGamma
+        Per-task, per-pair normal-gamma posteriors, shape ``[n_tasks, S, A]``.
+    q_values : array
+        Per-task Q-values, ``[n_tasks, S, A]``.
+    names : tuple of str
+        One name per task.
+    counts : array
+        How often each task has been met (for the task-frequency prior).
+    samples_per_pair : int
+        The reward samples per pair behind ``posterior`` (0 when unknown).
+    """
+
+    world: GridWorld
+    tasks: EnvParams
+    posterior: NormalGamma
+    q_values: np.ndarray
+    names: tuple[str, ...]
+    counts: np.ndarray = field(default=None)
+    samples_per_pair: int = 0
+
+    def __post_init__(self):
+        tasks = _as_numpy(self.tasks)
+        post = NormalGamma(*(np.asarray(x) for x in self.posterior))
+        q = np.asarray(self.q_values)
+        n = len(self.names)
+        shape = (n, self.world.num_states, self.world.num_actions)
+        for name, value in zip(("theta", "tau", "alpha", "beta"), post):
+            if value.shape != shape:
+                raise ValueError(
+                    f"posterior.{name} must have shape [n_tasks, S, A] = {shape}; got {value.shape}"
+                )
+        post.validate()
+        if q.shape != shape:
+            raise ValueError(f"q_values must have shape {shape}; got {q.shape}")
+        slip = np.asarray(tasks.slip)
+        if slip.shape != (n,):
+            raise ValueError(f"tasks.slip must have shape ({n},), one per task; got {slip.shape}")
+        if not np.all(slip == slip[0]):
+            raise ValueError(
+                f"every task of a library must share one slip (the MGMDP property); got {np.unique(slip)}"
+            )
+        for name in ("goal_mean", "goal_std", "goal_active"):
+            value = np.asarray(getattr(tasks, name))
+            if value.shape != (n, self.world.num_goals):
+                raise ValueError(
+                    f"tasks.{name} must have shape (n_tasks, num_goals) = {(n, self.world.num_goals)}; "
+                    f"got {value.shape}"
+                )
+        counts = np.zeros(n) if self.counts is None else np.asarray(self.counts, dtype=float)
+        if counts.shape != (n,) or (counts < 0).any():
+            raise ValueError(f"counts must be {n} non-negative numbers; got {counts!r}")
+        object.__setattr__(self, "tasks", tasks)
+        object.__setattr__(self, "posterior", post)
+        object.__setattr__(self, "q_values", q)
+        object.__setattr__(self, "counts", counts)
+        object.__setattr__(self, "names", tuple(str(x) for x in self.names))
+
+    @property
+    def num_tasks(self) -> int:
+        return len(self.names)
+
+    @property
+    def slip(self) -> float:
+        return float(self.tasks.slip[0])
+
+    def task(self, i: int) -> EnvParams:
+        """The reward parameters of task ``i``."""
+        return jax.tree.map(lambda x: x[i], self.tasks)
+
+    def log_prior(self, concentration: float = 1.0):
+        """Task-frequency log prior (:func:`btlt_ppl.priors.task_frequency_log_prior`)."""
+        return task_frequency_log_prior(self.counts, concentration)
+
+    def subset(self, indices) -> "TaskLibrary":
+        """The library restricted to ``indices`` (e.g. leave one task out)."""
+        idx = np.asarray(indices, dtype=int)
+        pick = lambda x: np.asarray(x)[idx]  # noqa: E731
+        return TaskLibrary(
+            world=self.world,
+            tasks=jax.tree.map(pick, self.tasks),
+            posterior=NormalGamma(*(pick(x) for x in self.posterior)),
+            q_values=pick(self.q_values),
+            names=tuple(self.names[i] for i in idx),
+            counts=pick(self.counts),
+            samples_per_pair=self.samples_per_pair,
+        )
+
+    def to_dataset(self) -> xr.Dataset:
+        """The library as an :class:`xarray.Dataset` in the file format above."""
+        dims3 = ("task", "state", "action")
+        dims_goal = ("task", "goal")
+        data = {name: (dims3, value) for name, value in zip(("theta", "tau", "alpha", "beta"), self.posterior)}
+        data["q_values"] = (dims3, self.q_values)
+        data["counts"] = (("task",), self.counts)
+        data["slip"] = ((), np.asarray(self.tasks.slip[0]))
+        data["goal_mean"] = (dims_goal, np.asarray(self.tasks.goal_mean))
+        data["goal_std"] = (dims_goal, np.asarray(self.tasks.goal_std))
+        data["goal_active"] = (dims_goal, np.asarray(self.tasks.goal_active).astype(np.int8))
+        attrs = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "width": self.world.width,
+            "height": self.world.height,
+            "goals": json.dumps([list(map(int, g)) for g in self.world.goals]),
+            "absorbing": json.dumps([bool(a) for a in self.world.absorbing]),
+            "names": json.dumps(list(self.names)),
+            "samples_per_pair": int(self.samples_per_pair),
+        }
+        return xr.Dataset(data, coords={"task": np.arange(self.num_tasks)}, attrs=attrs)
+
+    def save(self, path) -> Path:
+        """Write the library atomically to ``path`` (netCDF); return the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            self.to_dataset().to_netcdf(tmp, engine="h5netcdf")
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path) -> "TaskLibrary":
+        """Read a library written by :meth:`save`.
+
+        Raises
+        ------
+        FileNotFoundError
+            When ``path`` does not exist.
+        ValueError
+            When the file is truncated, corrupt, of another format or version,
+            or its contents are inconsistent.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no task library at {path}")
+        try:
+            with xr.open_dataset(path, engine="h5netcdf") as opened:
+                ds = opened.load()
+        except Exception as err:  # h5py/h5netcdf raise many types for a damaged file
+            raise ValueError(f"{path} is not a readable btlt_ppl task library: {err}") from err
+        if ds.attrs.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a btlt_ppl task library (format={ds.attrs.get('format')!r})")
+        version = int(ds.attrs.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise ValueError(
+                f"{path} has task-library format_version {version}; this btlt_ppl reads version {FORMAT_VERSION}"
+            )
+        try:
+            world = GridWorld(
+                width=int(ds.attrs["width"]),
+                height=int(ds.attrs["height"]),
+                goals=tuple(tuple(g) for g in json.loads(ds.attrs["goals"])),
+                absorbing=tuple(json.loads(ds.attrs["absorbing"])),
+            )
+            n = ds.sizes["task"]
+            tasks = EnvParams(
+                slip=np.full(n, ds["slip"].values),
+                goal_mean=ds["goal_mean"].values,
+                goal_std=ds["goal_std"].values,
+                goal_active=ds["goal_active"].values.astype(bool),
+            )
+            return cls(
+                world=world,
+                tasks=tasks,
+                posterior=NormalGamma(*(ds[k].values for k in ("theta", "tau", "alpha", "beta"))),
+                q_values=ds["q_values"].values,
+                names=tuple(json.loads(ds.attrs["names"])),
+                counts=ds["counts"].values,
+                samples_per_pair=int(ds.attrs["samples_per_pair"]),
+            )
+        except (KeyError, TypeError, json.JSONDecodeError) as err:
+            raise ValueError(f"{path} is a damaged btlt_ppl task library: missing or bad {err}") from err
+
+    def equals(self, other: "TaskLibrary") -> bool:
+        """Bit-for-bit equality of every array, name and setting."""
+        return self.to_dataset().identical(other.to_dataset())
+
+
+def sample_pair_rewards(key, world: GridWorld, params: EnvParams, samples_per_pair: int):
+    """Rewards of ``samples_per_pair`` steps from every state and action: ``[S, A, m]``.
+
+    Each sample starts the world in state ``s`` (decoded to ``x, y, heading``)
+    and takes action ``a`` once, so every pair is sampled equally often:
+    the "thorough" learning of a library task.
+    """
+    states = jnp.arange(world.num_states)
+    actions = jnp.arange(world.num_actions)
+
+    def one(key, s, a):
+        x, y, heading = world.decode(s)
+        state = EnvState(x, y, heading, jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+        _, _, reward, _, _ = world.step(key, state, a, params)
+        return reward
+
+    keys = jax.random.split(key, (world.num_states, world.num_actions, samples_per_pair))
+    per_sample = jax.vmap(one, in_axes=(0, None, None))
+    per_action = jax.vmap(per_sample, in_axes=(0, None, 0))
+    per_state = jax.vmap(per_action, in_axes=(0, 0, None))
+    return per_state(keys, states, actions)
+
+
+def build_library(
+    tasks,
+    world: GridWorld | None = None,
+    samples_per_pair: int = 100,
+    prior: NormalGamma | None = None,
+    key=None,
+    names=None,
+    gamma: float = 0.95,
+) -> TaskLibrary:
+    r"""Learn every task thoroughly: sampled posteriors per pair and Q* per task.
+
+    For task :math:`i` and pair :math:`(s, a)`, draw ``samples_per_pair``
+    rewards from the world, form their statistics and the conjugate posterior
+    under ``prior``; then solve the exact model by value iteration for Q*.
+
+    Parameters
+    ----------
+    tasks : EnvParams or TaskSuite
+        Stacked reward parameters, leading task axis, or a whole suite (whose
+        world and names are then the defaults).
+    world : GridWorld, optional
+        The shared world (required with bare ``EnvParams``).
+    samples_per_pair : int
+        Rewards drawn per pair and task (>= 2).
+    prior : NormalGamma, optional
+        The prior of every pair; default :data:`DEFAULT_LIBRARY_PRIOR`.
+    key : jax.random key
+        Required; the samples are reproducible from it.
+    names : sequence of str, optional
+        Task names; default ``task_0, task_1, ...``.
+    gamma : float
+        Discount of value iteration.
+    """
+    if key is None:
+        raise ValueError("key is required: pass jax.random.key(seed)")
+    if isinstance(tasks, TaskSuite):
+        world = tasks.world if world is None else world
+        names = tasks.names if names is None else names
+        tasks = tasks.params
+    if not isinstance(world, GridWorld):
+        raise TypeError(f"world must be a GridWorld; got {type(world).__name__}")
+    if int(samples_per_pair) != samples_per_pair or samples_per_pair < 2:
+        raise ValueError(f"samples_per_pair must be an integer >= 2; got {samples_per_pair!r}")
+    check_positive("gamma", gamma)
+    slip = np.asarray(tasks.slip)
+    if slip.ndim != 1:
+        raise ValueError(f"tasks must be stacked with a leading task axis; tasks.slip has shape {slip.shape}")
+    num_tasks = slip.shape[0]
+    if not np.all(slip == slip[0]):
+        raise ValueError(f"every task of a library must share one slip (the MGMDP property); got {np.unique(slip)}")
+    prior = subjective_prior(**DEFAULT_LIBRARY_PRIOR) if prior is None else prior.validate()
+    names = tuple(names) if names is not None else tuple(f"task_{i}" for i in range(num_tasks))
+    if len(names) != num_tasks:
+        raise ValueError(f"names must have one entry per task ({num_tasks}); got {len(names)}")
+
+    def learn(args):
+        key, params = args
+        rewards = sample_pair_rewards(key, world, params, samples_per_pair)
+        return posterior(prior, reward_stats(rewards, axis=-1)), value_iteration(world, params, gamma=gamma)
+
+    # lax.map, not vmap: one task's [S, A, m] rewards in memory at a time.
+    keys = jax.random.split(key, num_tasks)
+    post, q = jax.jit(lambda keys, tasks: jax.lax.map(learn, (keys, tasks)))(
+        keys, jax.tree.map(jnp.asarray, tasks)
+    )
+    post = NormalGamma(*(np.asarray(x) for x in post))
+    q = np.asarray(q)
+    return TaskLibrary(
+        world=world,
+        tasks=tasks,
+        posterior=post,
+        q_values=q,
+        names=names,
+        counts=np.zeros(num_tasks),
+        samples_per_pair=int(samples_per_pair),
+    )

@@ -1,0 +1,278 @@
+r"""Localization episodes: the agent acts in the target task while localizing (SPEC section 5).
+
+One world step per scan iteration: pick an action (random exploration, or
+task switching: the greedy policy of the currently most probable library task
+with :math:`\epsilon`-exploration), step the target world, and feed the reward of
+the visited pair to the anytime :class:`~btlt_ppl.localize.Localizer`
+(BTLT, Trivial Bayes, MSE and the novelty test at once). Absorbing goals end
+an episode and the world restarts at a random start; localization counts world
+steps across episodes and keeps its statistics.
+
+Everything runs in one jitted :func:`jax.lax.scan`, vmapped over seeds.
+:func:`replay` re-runs localizers over recorded (pair, reward) sequences, which
+lets the validation suites sweep localizer settings with ``vmap`` on one set
+of random-exploration trajectories.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from btlt_ppl._checks import check_in_open_interval, check_positive
+from btlt_ppl.agents import greedy_action, random_action
+from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
+from btlt_ppl.library import TaskLibrary
+from btlt_ppl.localize import Localizer, LocalizerState
+from btlt_ppl.normal_gamma import NormalGamma
+from btlt_ppl.priors import across_library_prior
+
+__all__ = ["POLICIES", "StepRecord", "make_localizer", "localization_scan", "replay", "run_localization"]
+
+POLICIES = ("random", "task_switching")
+METHODS = ("btlt", "trivial_bayes", "mse")
+
+
+class StepRecord(NamedTuple):
+    """What one world step records (each field gains leading seed/step axes)."""
+
+    pair: jnp.ndarray
+    reward: jnp.ndarray
+    done: jnp.ndarray
+    probs_btlt: jnp.ndarray
+    probs_trivial: jnp.ndarray
+    mse_best: jnp.ndarray
+    novel: jnp.ndarray
+
+
+def make_localizer(
+    library: TaskLibrary,
+    target_prior: NormalGamma | None = None,
+    prior_tau="moment",
+    log_prior=None,
+    min_samples: int = 1,
+    confidence: float = 0.95,
+    novelty_min_samples: int = 7,
+) -> Localizer:
+    """The :class:`Localizer` of ``library``, with the across-library target prior by default.
+
+    ``prior_tau`` is the pseudo-count :math:`\\tau_0` of
+    :func:`~btlt_ppl.priors.across_library_prior`, used when ``target_prior``
+    is not given.
+    """
+    post = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
+    if target_prior is None:
+        target_prior = across_library_prior(post, tau=prior_tau)
+    return Localizer.build(
+        post,
+        target_prior,
+        log_prior=log_prior,
+        min_samples=min_samples,
+        confidence=confidence,
+        novelty_min_samples=novelty_min_samples,
+    )
+
+
+def _record(localizer: Localizer, state: LocalizerState, pair, reward, done) -> StepRecord:
+    return StepRecord(
+        pair=pair,
+        reward=reward,
+        done=done,
+        probs_btlt=localizer.posterior(state, "btlt"),
+        probs_trivial=localizer.posterior(state, "trivial_bayes"),
+        mse_best=localizer.best_task(state, "mse"),
+        novel=localizer.is_novel(state),
+    )
+
+
+def localization_scan(
+    key,
+    world: GridWorld,
+    params: EnvParams,
+    localizer: Localizer,
+    q_values,
+    num_steps: int,
+    policy: str = "random",
+    epsilon=0.1,
+) -> StepRecord:
+    """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
+
+    ``policy="random"`` draws actions uniformly; ``"task_switching"`` acts
+    greedily on ``q_values[g]`` with :math:`g` the current BTLT argmax, and a
+    uniform action with probability ``epsilon``. Keys per step:
+    ``key_reset`` for the first start, then per step
+    ``key_action, key_step = split(key_t)``.
+    """
+    key_reset, key_steps = jax.random.split(key)
+    obs, env_state = world.reset(key_reset, params)
+
+    def body(carry, key_t):
+        obs, env_state, loc_state = carry
+        key_action, key_step = jax.random.split(key_t)
+        if policy == "random":
+            action = random_action(key_action)
+        else:
+            g = localizer.best_task(loc_state, "btlt")
+            action = greedy_action(q_values[g], obs, key_action, epsilon)
+        next_obs, env_state, reward, done, _ = world.step_auto_reset(key_step, env_state, action, params)
+        pair = obs * NUM_ACTIONS + action
+        loc_state = localizer.update(loc_state, pair, reward)
+        return (next_obs, env_state, loc_state), _record(localizer, loc_state, pair, reward, done)
+
+    keys = jax.random.split(key_steps, num_steps)
+    _, records = jax.lax.scan(body, (obs, env_state, localizer.init()), keys)
+    return records
+
+
+@partial(jax.jit, static_argnames=("world", "num_steps", "policy"))
+def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon):
+    run = partial(localization_scan, world=world, num_steps=num_steps, policy=policy)
+    return jax.vmap(
+        lambda key: run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon)
+    )(keys)
+
+
+@jax.jit
+def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
+    """Feed recorded ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely."""
+
+    def body(state, xs):
+        pair, reward = xs
+        state = localizer.update(state, pair, reward)
+        return state, _record(localizer, state, pair, reward, jnp.zeros((), bool))
+
+    _, records = jax.lax.scan(body, localizer.init(), (pairs, rewards))
+    return records
+
+
+def _target_params(library: TaskLibrary, world: GridWorld, target):
+    if isinstance(target, (int, np.integer)) and not isinstance(target, bool):
+        if not 0 <= target < library.num_tasks:
+            raise ValueError(f"target must be a task index in [0, {library.num_tasks}) or EnvParams; got {target}")
+        return library.task(int(target)), int(target)
+    if isinstance(target, EnvParams):
+        slip = np.asarray(target.slip)
+        if slip.shape != () or np.asarray(target.goal_mean).shape != (world.num_goals,):
+            raise ValueError(
+                f"target EnvParams must be one task of this world: scalar slip and {world.num_goals} goals; "
+                f"got slip shape {slip.shape}, goal_mean shape {np.asarray(target.goal_mean).shape}"
+            )
+        if float(slip) != library.slip:
+            raise ValueError(
+                f"target slip {float(slip)} differs from the library's {library.slip}: not an MGMDP"
+            )
+        return jax.tree.map(jnp.asarray, target), -1
+    raise TypeError(f"target must be a task index (int) or EnvParams; got {type(target).__name__}")
+
+
+def run_localization(
+    library: TaskLibrary,
+    world: GridWorld | None,
+    target,
+    num_steps: int,
+    num_seeds: int,
+    policy: str = "random",
+    methods=METHODS,
+    key=None,
+    *,
+    epsilon: float = 0.1,
+    target_prior: NormalGamma | None = None,
+    prior_tau="moment",
+    log_prior=None,
+    min_samples: int = 1,
+    confidence: float = 0.95,
+    novelty_min_samples: int = 7,
+) -> xr.Dataset:
+    """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
+
+    Parameters
+    ----------
+    library : TaskLibrary
+        The learned tasks.
+    world : GridWorld or None
+        The shared world; ``None`` takes ``library.world``.
+    target : int or EnvParams
+        A library index, or a task not in the library (same world and slip).
+    num_steps, num_seeds : int
+        Sizes.
+    policy : {"random", "task_switching"}
+        How the agent acts while localizing.
+    methods : sequence of {"btlt", "trivial_bayes", "mse"}
+        Which results to keep in the dataset (all are computed: they share
+        one pass).
+    key : jax.random key
+        Required. Seed ``j`` uses ``jax.random.split(key, num_seeds)[j]``.
+    epsilon : float
+        Exploration rate of task switching.
+    target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
+        Localizer settings (:func:`make_localizer`).
+
+    Returns
+    -------
+    xarray.Dataset
+        Dims ``seed``, ``step``, ``task``: ``btlt`` and ``trivial_bayes``
+        (P(T_i) after each step), ``mse_best`` (MSE's argmin), ``reward``,
+        ``pair``, ``done`` (an absorbing goal was entered), ``novel`` (the
+        BTLT novelty flag), with the settings in ``attrs`` (``target_index``
+        is -1 for a task outside the library).
+    """
+    if key is None:
+        raise ValueError("key is required: pass jax.random.key(seed)")
+    world = library.world if world is None else world
+    if world != library.world:
+        raise ValueError("world differs from the library's world: tasks of one library share one world")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}; got {policy!r}")
+    methods = tuple(methods)
+    unknown = set(methods) - set(METHODS)
+    if unknown or not methods:
+        raise ValueError(f"methods must be a non-empty subset of {METHODS}; got {methods!r}")
+    for name, value in (("num_steps", num_steps), ("num_seeds", num_seeds)):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    check_in_open_interval("epsilon", epsilon, -1e-300, 1.0)
+    if not isinstance(prior_tau, str):
+        check_positive("prior_tau", prior_tau)
+    params, target_index = _target_params(library, world, target)
+    localizer = make_localizer(
+        library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
+    )
+    keys = jax.random.split(key, int(num_seeds))
+    rec = _batched_scan(
+        keys, world, params, localizer, jnp.asarray(library.q_values), int(num_steps), policy, epsilon
+    )
+    rec = jax.tree.map(np.asarray, rec)
+    dims2 = ("seed", "step")
+    data = {
+        "reward": (dims2, rec.reward),
+        "pair": (dims2, rec.pair),
+        "done": (dims2, rec.done),
+        "novel": (dims2, rec.novel),
+    }
+    if "btlt" in methods:
+        data["btlt"] = (dims2 + ("task",), rec.probs_btlt)
+    if "trivial_bayes" in methods:
+        data["trivial_bayes"] = (dims2 + ("task",), rec.probs_trivial)
+    if "mse" in methods:
+        data["mse_best"] = (dims2, rec.mse_best)
+    coords = {
+        "seed": np.arange(num_seeds),
+        "step": np.arange(1, num_steps + 1),
+        "task": list(library.names),
+    }
+    attrs = {
+        "policy": policy,
+        "target_index": target_index,
+        "slip": library.slip,
+        "epsilon": float(epsilon),
+        "prior_tau": str(prior_tau),
+        "min_samples": int(min_samples),
+        "confidence": float(confidence),
+        "novelty_min_samples": int(novelty_min_samples),
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -1,0 +1,114 @@
+"""Localization episodes: one jitted scan vmapped over seeds, equal to replaying the localizer."""
+
+import jax
+import numpy as np
+import pytest
+
+from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.library import build_library
+from btlt_ppl.localize import btlt_log_likelihood, task_posterior
+from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.rollout import make_localizer, replay, run_localization
+
+
+@pytest.fixture(scope="module")
+def library():
+    suite = four_corner_suite(num_tasks=4, slip=0.05, key=3, width=4, height=4)
+    return build_library(suite, samples_per_pair=300, key=jax.random.key(0))
+
+
+@pytest.fixture(scope="module")
+def episodes(library):
+    return run_localization(library, None, 1, 300, 8, key=jax.random.key(5))
+
+
+def test_dataset_has_the_documented_variables_and_dims(episodes):
+    assert dict(episodes.sizes) == {"seed": 8, "step": 300, "task": 4}
+    for name in ("btlt", "trivial_bayes", "mse_best", "reward", "novel", "pair", "done"):
+        assert name in episodes
+    assert episodes.btlt.dims == ("seed", "step", "task")
+    assert episodes.attrs["target_index"] == 1
+    np.testing.assert_allclose(episodes.btlt.sum("task"), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(episodes.trivial_bayes.sum("task"), 1.0, rtol=1e-12)
+
+
+def test_same_key_same_numbers_and_seeds_differ(library, episodes):
+    again = run_localization(library, None, 1, 300, 8, key=jax.random.key(5))
+    assert again.identical(episodes)
+    assert not np.array_equal(episodes.reward[0], episodes.reward[1])
+
+
+def test_final_btlt_posterior_equals_the_closed_form_on_the_visited_pairs(library, episodes):
+    localizer = make_localizer(library)
+    pairs = episodes.pair.values[0]
+    rewards = episodes.reward.values[0]
+    num_pairs = localizer.num_pairs
+    per_pair = [rewards[pairs == p] for p in range(num_pairs)]
+    count = np.array([len(r) for r in per_pair], float)
+    mean = np.array([r.mean() if len(r) else 0.0 for r in per_pair])
+    m2 = np.array([((r - r.mean()) ** 2).sum() if len(r) else 0.0 for r in per_pair])
+    stats = reward_stats(np.zeros((num_pairs, 1)))._replace(count=count, mean=mean, m2=m2)
+    target = posterior(localizer.target_prior, stats)
+    flat = NormalGamma(*(np.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior))
+    expected = task_posterior(btlt_log_likelihood(flat, target, count))
+    np.testing.assert_allclose(episodes.btlt.values[0, -1], expected, rtol=1e-9, atol=1e-12)
+
+
+def test_replay_of_recorded_steps_reproduces_the_episode(library, episodes):
+    localizer = make_localizer(library)
+    rec = jax.vmap(replay, in_axes=(None, 0, 0))(localizer, episodes.pair.values, episodes.reward.values)
+    np.testing.assert_allclose(rec.probs_btlt, episodes.btlt.values, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(rec.novel, episodes.novel.values)
+    np.testing.assert_array_equal(rec.mse_best, episodes.mse_best.values)
+
+
+def test_task_switching_follows_the_most_probable_tasks_greedy_policy(library):
+    ds = run_localization(library, None, 2, 200, 4, policy="task_switching", epsilon=0.0, key=jax.random.key(1))
+    actions = ds.pair.values % library.world.num_actions
+    states = ds.pair.values // library.world.num_actions
+    best = ds.btlt.values.argmax(-1)
+    # The action at step t follows the argmax after step t - 1 (uniform before any reward).
+    g = np.concatenate([np.zeros((4, 1), int), best[:, :-1]], axis=1)
+    q_rows = library.q_values[g, states]
+    chosen = np.take_along_axis(q_rows, actions[..., None], -1)[..., 0]
+    # Ties are broken at random, so the action must be one of the argmax set.
+    assert np.array_equal(chosen[:, 1:], q_rows.max(-1)[:, 1:])
+
+
+def test_absorbing_goals_restart_the_episode(library):
+    ds = run_localization(library, None, 0, 2000, 2, key=jax.random.key(9))
+    assert ds.done.values.sum() > 0
+
+
+def test_target_outside_the_library_is_accepted_and_labelled(library):
+    novel = library.task(0)._replace(goal_mean=library.task(0).goal_mean + 20.0)
+    ds = run_localization(library, None, novel, 50, 2, key=jax.random.key(0))
+    assert ds.attrs["target_index"] == -1
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(policy="greedy"), "policy"),
+        (dict(methods=("btlt", "ucb")), "methods"),
+        (dict(num_steps=0), "num_steps"),
+        (dict(num_seeds=1.5), "num_seeds"),
+        (dict(key=None), "key"),
+        (dict(target=7), "target"),
+        (dict(confidence=1.0), "confidence"),
+        (dict(min_samples=0), "min_samples"),
+    ],
+)
+def test_bad_arguments_are_refused(library, kwargs, match):
+    args = dict(target=0, num_steps=10, num_seeds=2, key=jax.random.key(0))
+    args.update(kwargs)
+    target = args.pop("target")
+    with pytest.raises(ValueError, match=match):
+        run_localization(library, None, target, **args)
+
+
+def test_target_of_another_slip_is_refused(library):
+    with pytest.raises(ValueError, match="slip"):
+        run_localization(library, None, library.task(0)._replace(slip=0.3), 10, 1, key=jax.random.key(0))
+    with pytest.raises(TypeError, match="target"):
+        run_localization(library, None, "task_0", 10, 1, key=jax.random.key(0))
