@@ -7,7 +7,7 @@ absorbing goal) on the four-corner world, compile time excluded, timed to
 machine is shared and the minimum is the least disturbed. The Python figure is
 a plain loop of ``GridWorldEnv.step`` with random actions.
 
-Usage: ``python benchmarks/bench_env.py [--num-envs 1024] [--num-steps 1000]``.
+Usage: ``python benchmarks/bench_env.py [--num-envs 1024] [--num-steps 1000] [--x64]``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ def make_rollout(world, num_envs, num_steps):
 
         def body(state, key):
             key_action, key_step = jax.random.split(key)
-            _, state, reward, _, _ = world.step_auto_reset(key_step, state, random_action(key_action), params)
+            _, state, reward, _, _ = world.step_auto_reset(
+                key_step, state, random_action(key_action), params
+            )
             return state, reward
 
         _, rewards = jax.lax.scan(body, state, jax.random.split(key_steps, num_steps))
@@ -80,7 +82,9 @@ def main():
     parser.add_argument("--num-steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--python-steps", type=int, default=3000)
+    parser.add_argument("--x64", action="store_true", help="run in float64 (the tests' precision)")
     args = parser.parse_args()
+    jax.config.update("jax_enable_x64", args.x64)
     compile_s, best_s, times = time_jax(args.num_envs, args.num_steps, args.repeats)
     python_s = time_python(args.python_steps)
     jax_rate = args.num_envs * args.num_steps / best_s

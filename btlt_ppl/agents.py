@@ -36,7 +36,7 @@ __all__ = [
 
 
 class QLearningResult(NamedTuple):
-    """Final Q-values ``[seeds, S, A]`` and the reward and episode end of every step ``[seeds, steps]``."""
+    """Final Q-values ``[seeds, S, A]``; reward and episode end of every step ``[seeds, steps]``."""
 
     q: jnp.ndarray
     reward: jnp.ndarray
@@ -138,7 +138,9 @@ def _run(key, world, params, q_init, num_steps, num_seeds, epsilon, learning_rat
             q, obs, state = carry
             key_action, key_step = jax.random.split(key)
             action = greedy_action(q, obs, key_action, epsilon)
-            next_obs, state, reward, done, info = world.step_auto_reset(key_step, state, action, params)
+            next_obs, state, reward, done, info = world.step_auto_reset(
+                key_step, state, action, params
+            )
             # Bootstrap from the state the step reached, not the reset start.
             target = reward + gamma * jnp.where(done, 0.0, jnp.max(q[info["next_state"]]))
             q = q.at[obs, action].add(learning_rate * (target - q[obs, action]))

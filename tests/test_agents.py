@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from btlt_ppl.agents import evaluate_policy, greedy_action, q_learning, random_action, value_iteration
+from btlt_ppl.agents import (
+    evaluate_policy,
+    greedy_action,
+    q_learning,
+    random_action,
+    value_iteration,
+)
 from btlt_ppl.envs.exact import expected_reward, transition_probabilities
 from btlt_ppl.envs.grid import EnvState, GridWorld
 
@@ -23,7 +29,9 @@ def test_value_iteration_solves_the_bellman_equation_of_the_dense_model():
     probs = np.asarray(transition_probabilities(world, params))
     x, y, _ = world.decode(np.arange(world.num_states))
     terminal = np.isin(y * world.width + x, [g[1] * world.width + g[0] for g in world.goals])
-    target = np.asarray(expected_reward(world, params)) + GAMMA * probs @ np.where(terminal, 0.0, q.max(-1))
+    target = np.asarray(expected_reward(world, params)) + GAMMA * probs @ np.where(
+        terminal, 0.0, q.max(-1)
+    )
     # Rows of goal cells are states no episode reaches (it ended on entry), where
     # a wall hit would "stay" in a terminal cell: compare the reachable rows.
     # 600 sweeps contract the error to 0.95^600 ~ 4e-14 of max|Q| ~ 6.
@@ -36,7 +44,9 @@ def test_greedy_on_q_star_reaches_the_best_goal_from_every_start():
     q = value_iteration(world, params, GAMMA)
     starts = jnp.arange(world.num_states, dtype=jnp.int32)
     x, y, heading = world.decode(starts)
-    on_goal = np.isin(np.asarray(y * world.width + x), [g[1] * world.width + g[0] for g in world.goals])
+    on_goal = np.isin(
+        np.asarray(y * world.width + x), [g[1] * world.width + g[0] for g in world.goals]
+    )
 
     def goal_reached(x, y, heading):
         state = EnvState(x, y, heading, jnp.bool_(False), jnp.int32(0))
@@ -47,7 +57,9 @@ def test_greedy_on_q_star_reaches_the_best_goal_from_every_start():
             _, state, _, _, info = world.step(key, state, action, params)
             return (state, jnp.where(goal < 0, info["goal"], goal)), None
 
-        (_, goal), _ = jax.lax.scan(body, (state, jnp.int32(-1)), jax.random.split(jax.random.key(0), 30))
+        (_, goal), _ = jax.lax.scan(
+            body, (state, jnp.int32(-1)), jax.random.split(jax.random.key(0), 30)
+        )
         return goal
 
     goals = np.asarray(jax.jit(jax.vmap(goal_reached))(x, y, heading))
@@ -58,8 +70,12 @@ def test_q_learning_average_reward_approaches_q_stars():
     num_steps, window = 20_000, 5_000
     q_star = value_iteration(SMALL, SMALL_PARAMS, GAMMA)
     learned = q_learning(jax.random.key(0), SMALL, SMALL_PARAMS, num_steps, 4, epsilon=0.1)
-    optimal = evaluate_policy(jax.random.key(1), SMALL, SMALL_PARAMS, q_star, window, 4, epsilon=0.1)
-    uniform = evaluate_policy(jax.random.key(2), SMALL, SMALL_PARAMS, jnp.zeros_like(q_star), window, 4, epsilon=1.0)
+    optimal = evaluate_policy(
+        jax.random.key(1), SMALL, SMALL_PARAMS, q_star, window, 4, epsilon=0.1
+    )
+    uniform = evaluate_policy(
+        jax.random.key(2), SMALL, SMALL_PARAMS, jnp.zeros_like(q_star), window, 4, epsilon=1.0
+    )
     late = float(learned.reward[:, -window:].mean())
     early = float(learned.reward[:, :window].mean())
     best, random = float(optimal.reward.mean()), float(uniform.reward.mean())
@@ -74,7 +90,9 @@ def test_q_learning_average_reward_approaches_q_stars():
 def test_q_init_and_zero_learning_leave_q_unchanged():
     q0 = jnp.full((SMALL.num_states, 4), 0.5)
     result = evaluate_policy(jax.random.key(0), SMALL, SMALL_PARAMS, q0, 50, 2)
-    np.testing.assert_array_equal(np.asarray(result.q), np.broadcast_to(np.asarray(q0), result.q.shape))
+    np.testing.assert_array_equal(
+        np.asarray(result.q), np.broadcast_to(np.asarray(q0), result.q.shape)
+    )
     learned = q_learning(jax.random.key(0), SMALL, SMALL_PARAMS, 50, 2, q_init=q0)
     assert not np.array_equal(np.asarray(learned.q[0]), np.asarray(q0))
 

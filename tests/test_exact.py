@@ -53,7 +53,9 @@ def test_wall_pair_is_the_papers_two_point_mixture():
     # Moments of -3 B with B ~ Bernoulli(p).
     np.testing.assert_allclose(float(m.mean[s, FORWARD]), -3 * p, rtol=RTOL)
     np.testing.assert_allclose(float(m.variance[s, FORWARD]), 9 * p * (1 - p), rtol=RTOL)
-    np.testing.assert_allclose(float(m.skewness[s, FORWARD]), -(1 - 2 * p) / np.sqrt(p * (1 - p)), rtol=RTOL)
+    np.testing.assert_allclose(
+        float(m.skewness[s, FORWARD]), -(1 - 2 * p) / np.sqrt(p * (1 - p)), rtol=RTOL
+    )
     np.testing.assert_allclose(
         float(m.excess_kurtosis[s, FORWARD]), (1 - 6 * p * (1 - p)) / (p * (1 - p)), rtol=RTOL
     )
@@ -63,7 +65,10 @@ def test_mixture_moments_match_the_raw_moment_route():
     """Central moments from raw normal moments E[X^k] must equal the direct formulas."""
     out = reward_outcomes(WORLD, params(0.2))
     p, mu, v = (np.asarray(a, np.float64) for a in (out.prob, out.reward_mean, out.reward_std**2))
-    raw = [np.sum(p * r, -1) for r in (mu, mu**2 + v, mu**3 + 3 * mu * v, mu**4 + 6 * mu**2 * v + 3 * v**2)]
+    raw = [
+        np.sum(p * r, -1)
+        for r in (mu, mu**2 + v, mu**3 + 3 * mu * v, mu**4 + 6 * mu**2 * v + 3 * v**2)
+    ]
     e1, e2, e3, e4 = raw
     var = e2 - e1**2
     moments = reward_moments(WORLD, params(0.2))
@@ -77,7 +82,9 @@ def test_mixture_moments_match_the_raw_moment_route():
     m3 = e3 - 3 * e1 * e2 + 2 * e1**3
     m4 = e4 - 4 * e1 * e3 + 6 * e1**2 * e2 - 3 * e1**4
     np.testing.assert_allclose(np.asarray(moments.skewness)[mixed], m3 / var**1.5, rtol=1e-8)
-    np.testing.assert_allclose(np.asarray(moments.excess_kurtosis)[mixed], m4 / var**2 - 3, rtol=1e-8)
+    np.testing.assert_allclose(
+        np.asarray(moments.excess_kurtosis)[mixed], m4 / var**2 - 3, rtol=1e-8
+    )
 
 
 def test_without_slip_every_reward_is_normal():
@@ -85,7 +92,9 @@ def test_without_slip_every_reward_is_normal():
     np.testing.assert_array_equal(np.asarray(m.skewness), 0.0)
     np.testing.assert_array_equal(np.asarray(m.excess_kurtosis), 0.0)
     into_goal = WORLD.encode(3, 3, 2)
-    assert float(m.mean[into_goal, FORWARD]) == 2.0 and float(m.variance[into_goal, FORWARD]) == 0.25
+    assert (
+        float(m.mean[into_goal, FORWARD]) == 2.0 and float(m.variance[into_goal, FORWARD]) == 0.25
+    )
 
 
 def test_with_slip_only_pairs_near_walls_and_goals_are_non_normal():
@@ -103,7 +112,10 @@ def test_with_slip_only_pairs_near_walls_and_goals_are_non_normal():
 def test_expected_reward_is_the_mixture_mean_and_absorbing_outcomes_are_flagged():
     prm = params(0.2)
     np.testing.assert_allclose(
-        np.asarray(expected_reward(WORLD, prm)), np.asarray(reward_moments(WORLD, prm).mean), rtol=RTOL, atol=1e-12
+        np.asarray(expected_reward(WORLD, prm)),
+        np.asarray(reward_moments(WORLD, prm).mean),
+        rtol=RTOL,
+        atol=1e-12,
     )
     out = reward_outcomes(WORLD, prm)
     s = WORLD.encode(1, 1, 4)

@@ -63,9 +63,13 @@ EDGE_PAIRS = [
 )
 def test_forward_moves_along_the_heading_north_first_clockwise(heading, dx, dy):
     params = WORLD.make_params(0.0, 10.0, 1.0)
-    _, nxt, reward, done, info = step_one(WORLD)(jax.random.key(0), state(5, 5, heading), FORWARD, params)
+    _, nxt, reward, done, info = step_one(WORLD)(
+        jax.random.key(0), state(5, 5, heading), FORWARD, params
+    )
     assert (int(nxt.x), int(nxt.y), int(nxt.heading)) == (5 + dx, 5 + dy, heading)
-    _, back, back_reward, _, _ = step_one(WORLD)(jax.random.key(0), state(5, 5, heading), BACKWARD, params)
+    _, back, back_reward, _, _ = step_one(WORLD)(
+        jax.random.key(0), state(5, 5, heading), BACKWARD, params
+    )
     assert (int(back.x), int(back.y)) == (5 - dx, 5 - dy)
     assert float(reward) == 0.0 and float(back_reward) == -1.0 and not bool(done)
     assert int(info["outcome"]) == 0 and float(info["prob"]) == 1.0
@@ -108,7 +112,9 @@ def test_a_wall_hit_inside_a_goal_cell_is_not_an_entry():
 
 
 def test_entering_a_goal_pays_its_normal_reward_and_absorbs():
-    params = WORLD.make_params(0.0, jnp.array([1.0, 2.0, 3.0, 7.0]), jnp.array([1.0, 1.0, 1.0, 2.0]))
+    params = WORLD.make_params(
+        0.0, jnp.array([1.0, 2.0, 3.0, 7.0]), jnp.array([1.0, 1.0, 1.0, 2.0])
+    )
     _, _, reward, done, info = step_many(WORLD, params, state(8, 9, 2), FORWARD, seed=2, num=4000)
     assert np.all(np.asarray(done)) and np.all(np.asarray(info["goal"]) == 3)
     # Kolmogorov-Smirnov against Normal(7, 2^2) at the module's false-alarm rate.
@@ -130,7 +136,9 @@ def test_step_frequencies_match_transition_probabilities():
         expected = np.asarray(probs[WORLD.encode(x, y, heading), action])
         counts = np.bincount(np.asarray(obs), minlength=WORLD.num_states)
         support = expected > 0
-        assert counts[~support].sum() == 0, "a sample landed where the exact model has probability 0"
+        assert counts[~support].sum() == 0, (
+            "a sample landed where the exact model has probability 0"
+        )
         if support.sum() > 1:
             pvalue = stats.chisquare(counts[support], NUM_KEYS * expected[support]).pvalue
             assert pvalue > threshold, (x, y, heading, action, pvalue)
@@ -138,7 +146,9 @@ def test_step_frequencies_match_transition_probabilities():
 
 @pytest.mark.parametrize("slip", [0.0, 0.05])
 def test_sample_reward_moments_match_the_exact_mixture(slip):
-    params = WORLD.make_params(slip, jnp.array([2.0, 4.0, 6.0, 8.0]), jnp.array([0.5, 1.0, 1.5, 2.0]))
+    params = WORLD.make_params(
+        slip, jnp.array([2.0, 4.0, 6.0, 8.0]), jnp.array([0.5, 1.0, 1.5, 2.0])
+    )
     moments = reward_moments(WORLD, params)
     # Two two-sided z-tests per pair, Bonferroni over all of them.
     z = stats.norm.isf(FALSE_ALARM / (4 * len(EDGE_PAIRS)))
@@ -189,7 +199,9 @@ def test_reset_is_uniform_over_non_goal_cells_and_headings():
 
 def test_step_auto_reset_restarts_after_an_absorbing_goal():
     params = WORLD.make_params(0.0, 10.0, 1.0)
-    obs, nxt, reward, done, info = jax.jit(WORLD.step_auto_reset)(jax.random.key(4), state(8, 9, 2), FORWARD, params)
+    obs, nxt, reward, done, info = jax.jit(WORLD.step_auto_reset)(
+        jax.random.key(4), state(8, 9, 2), FORWARD, params
+    )
     assert bool(done) and int(info["next_state"]) == WORLD.encode(9, 9, 2)
     assert int(obs) == int(WORLD.encode(nxt.x, nxt.y, nxt.heading)) and int(nxt.time) == 0
     assert (int(nxt.x), int(nxt.y)) not in WORLD.goals and float(reward) > 0
@@ -198,7 +210,9 @@ def test_step_auto_reset_restarts_after_an_absorbing_goal():
 def test_step_vmaps_over_params():
     slips = jnp.array([0.0, 1.0])
     params = jax.vmap(lambda s: WORLD.make_params(0.0, 10.0, 1.0)._replace(slip=s))(slips)
-    _, _, _, _, info = jax.jit(jax.vmap(WORLD.step, (None, None, None, 0)))(jax.random.key(5), state(5, 5, 0), FORWARD, params)
+    _, _, _, _, info = jax.jit(jax.vmap(WORLD.step, (None, None, None, 0)))(
+        jax.random.key(5), state(5, 5, 0), FORWARD, params
+    )
     np.testing.assert_array_equal(np.asarray(info["slipped"]), [False, True])
 
 
@@ -212,7 +226,9 @@ def test_encode_decode_round_trip():
 def test_params_follow_the_callers_precision():
     with jax.enable_x64(False):
         params = GridWorld(3, 3).make_params(0.1, 1.0, 1.0)
-        _, _, reward, _, _ = step_one(GridWorld(3, 3))(jax.random.key(0), state(1, 1, 0), FORWARD, params)
+        _, _, reward, _, _ = step_one(GridWorld(3, 3))(
+            jax.random.key(0), state(1, 1, 0), FORWARD, params
+        )
         assert params.goal_mean.dtype == jnp.float32 and reward.dtype == jnp.float32
     assert WORLD.default_params().slip.dtype == jnp.float64
 

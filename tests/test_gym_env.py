@@ -15,7 +15,10 @@ SMALL = GridWorld(4, 3, goals=((0, 0), (3, 2)), absorbing=(True, False))
 @pytest.mark.parametrize("render_mode", ["ansi", "rgb_array"])
 def test_check_env_passes(render_mode):
     # Through make, so that the checker also renders the other mode from the spec.
-    check_env(gymnasium.make(ENV_ID, world=SMALL, render_mode=render_mode).unwrapped, skip_render_check=False)
+    check_env(
+        gymnasium.make(ENV_ID, world=SMALL, render_mode=render_mode).unwrapped,
+        skip_render_check=False,
+    )
 
 
 def test_registered_id_makes_the_env():
@@ -58,7 +61,9 @@ def test_reset_options_place_the_agent_and_info_carries_the_outcome():
     assert env.decode(obs) == (1, 0, 6)
     obs, reward, terminated, truncated, info = env.step(FORWARD)
     assert env.decode(obs) == (0, 0, 6) and terminated and not truncated and reward != 0
-    assert info["goal"] == 0 and info["outcome"] == 0 and info["prob"] == 1.0 and not info["hit_wall"]
+    assert (
+        info["goal"] == 0 and info["outcome"] == 0 and info["prob"] == 1.0 and not info["hit_wall"]
+    )
     env.reset(options={"state": (3, 0, 0)})
     obs, reward, terminated, _, info = env.step(BACKWARD)
     assert env.decode(obs) == (3, 0, 0) and reward == -4.0 and not terminated

@@ -52,7 +52,10 @@ def test_single_goal_suite_has_one_distinct_non_absorbing_goal_per_task():
 
 def test_suite_tasks_share_their_transitions_exactly():
     """The MGMDP property itself, on a world small enough for dense [n, S, A, S] tensors."""
-    for suite in (four_corner_suite(5, 0.2, key=0, width=4, height=3), single_goal_suite(5, 0.2, key=0, width=4, height=3)):
+    for suite in (
+        four_corner_suite(5, 0.2, key=0, width=4, height=3),
+        single_goal_suite(5, 0.2, key=0, width=4, height=3),
+    ):
         probs = np.asarray(jax.vmap(transition_probabilities, (None, 0))(suite.world, suite.params))
         assert np.array_equal(probs, np.broadcast_to(probs[0], probs.shape))
 
@@ -65,8 +68,12 @@ def test_two_goal_suite_adds_a_far_corner_goal_to_one_task():
     assert suite.num_tasks == 4 and suite.world.goals[:-1] == base.world.goals
     assert far[0] in (0, 9) and far[1] in (0, 9)
     assert max(abs(far[0] - near[0]), abs(far[1] - near[1])) >= 5
-    np.testing.assert_array_equal(np.asarray(suite.params.goal_active)[:, -1], [False, False, False, True])
-    np.testing.assert_array_equal(np.asarray(suite.task(3).goal_mean)[1], np.asarray(base.task(1).goal_mean)[1])
+    np.testing.assert_array_equal(
+        np.asarray(suite.params.goal_active)[:, -1], [False, False, False, True]
+    )
+    np.testing.assert_array_equal(
+        np.asarray(suite.task(3).goal_mean)[1], np.asarray(base.task(1).goal_mean)[1]
+    )
     with pytest.raises(ValueError, match="corner"):
         two_goal_suite(four_corner_suite(2), 0)
 
@@ -79,7 +86,10 @@ def test_check_mgmdp_rejects_different_slips():
 
 def test_check_mgmdp_rejects_an_absorbing_goal_active_in_some_tasks_only():
     world = GridWorld(3, 3, goals=((0, 0), (2, 2)))
-    tasks = [world.make_params(0.1, 1.0, 1.0, [True, True]), world.make_params(0.1, 1.0, 1.0, [True, False])]
+    tasks = [
+        world.make_params(0.1, 1.0, 1.0, [True, True]),
+        world.make_params(0.1, 1.0, 1.0, [True, False]),
+    ]
     with pytest.raises(ValueError, match="absorbing goal 1"):
         stack_tasks(world, tasks)
 

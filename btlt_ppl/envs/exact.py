@@ -42,7 +42,7 @@ __all__ = [
 
 
 class RewardOutcomes(NamedTuple):
-    """The outcomes of every pair, each field ``[S, A, K]``.
+    r"""The outcomes of every pair, each field ``[S, A, K]``.
 
     Parameters
     ----------
@@ -51,7 +51,7 @@ class RewardOutcomes(NamedTuple):
     next_state : int32 array
         The state reached.
     reward_mean, reward_std : array
-        :math:`m_k` and :math:`\\sigma_k` of the outcome's reward.
+        :math:`m_k` and :math:`\sigma_k` of the outcome's reward.
     done : bool array
         Whether the outcome enters an absorbing goal.
     """
@@ -111,7 +111,10 @@ def reward_outcomes(world: GridWorld, params: EnvParams) -> RewardOutcomes:
 
 
 def transition_probabilities(world: GridWorld, params: EnvParams) -> jnp.ndarray:
-    r""":math:`P(s' \mid s, a)` as a dense ``[S, A, S]`` array (outcomes landing on one state add up)."""
+    r""":math:`P(s' \mid s, a)` as a dense ``[S, A, S]`` array.
+
+    Outcomes that land on the same state (e.g. two wall hits) add up.
+    """
     out = reward_outcomes(world, params)
     s = jnp.arange(world.num_states)[:, None, None]
     a = jnp.arange(NUM_ACTIONS)[None, :, None]

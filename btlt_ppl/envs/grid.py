@@ -57,16 +57,16 @@ from btlt_ppl._checks import check_positive, concrete
 __all__ = [
     "BACKWARD",
     "BACKWARD_REWARD",
-    "EnvParams",
-    "EnvState",
     "FORWARD",
-    "GridWorld",
     "NUM_ACTIONS",
     "NUM_HEADINGS",
     "NUM_OUTCOMES",
     "TURN_LEFT",
     "TURN_RIGHT",
     "WALL_REWARD",
+    "EnvParams",
+    "EnvState",
+    "GridWorld",
 ]
 
 TURN_LEFT = 0
@@ -88,16 +88,16 @@ _OUTCOME_ROTATION = np.array([0, -1, 1], np.int32)
 
 
 class EnvParams(NamedTuple):
-    """Numeric parameters of one task; every field may carry leading batch axes.
+    r"""Numeric parameters of one task; every field may carry leading batch axes.
 
     Parameters
     ----------
     slip : array
         Probability in [0, 1] that a move slips 45 degrees (half each way).
     goal_mean : array [G]
-        :math:`\\mu_g`, the mean reward of entering goal ``g``.
+        :math:`\mu_g`, the mean reward of entering goal ``g``.
     goal_std : array [G]
-        :math:`\\sigma_g > 0`, its standard deviation.
+        :math:`\sigma_g > 0`, its standard deviation.
     goal_active : bool array [G]
         Where False the goal cell is an ordinary cell. One static
         :class:`GridWorld` whose goals are the union of a suite's goal cells
@@ -166,30 +166,42 @@ class GridWorld:
         for name in ("width", "height"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 2:
-                raise ValueError(f"{name} must be an integer >= 2 (grid at least 2 x 2); got {value!r}")
+                raise ValueError(
+                    f"{name} must be an integer >= 2 (grid at least 2 x 2); got {value!r}"
+                )
             object.__setattr__(self, name, int(value))
         goals = self.goals
         if goals is None:
-            goals = ((0, 0), (self.width - 1, 0), (0, self.height - 1), (self.width - 1, self.height - 1))
+            goals = (
+                (0, 0),
+                (self.width - 1, 0),
+                (0, self.height - 1),
+                (self.width - 1, self.height - 1),
+            )
         goals = tuple((int(gx), int(gy)) for gx, gy in goals)
         for i, (gx, gy) in enumerate(goals):
             if not (0 <= gx < self.width and 0 <= gy < self.height):
                 raise ValueError(
-                    f"goals[{i}] = {(gx, gy)} is off the grid: need 0 <= x < {self.width}, 0 <= y < {self.height}"
+                    f"goals[{i}] = {(gx, gy)} is off the grid: "
+                    f"need 0 <= x < {self.width}, 0 <= y < {self.height}"
                 )
         if len(set(goals)) != len(goals):
             duplicated = next(g for g in goals if goals.count(g) > 1)
             raise ValueError(f"goals must be distinct cells; {duplicated} appears more than once")
         if len(goals) >= self.width * self.height:
             raise ValueError(
-                f"goals cover all {self.width * self.height} cells; at least one start cell must remain"
+                f"goals cover all {self.width * self.height} cells; "
+                "at least one start cell must remain"
             )
         absorbing = self.absorbing
         if isinstance(absorbing, (bool, np.bool_)):
             absorbing = (bool(absorbing),) * len(goals)
         absorbing = tuple(bool(a) for a in absorbing)
         if len(absorbing) != len(goals):
-            raise ValueError(f"absorbing must be a bool or have one flag per goal ({len(goals)}); got {len(absorbing)}")
+            raise ValueError(
+                f"absorbing must be a bool or have one flag per goal ({len(goals)}); "
+                f"got {len(absorbing)}"
+            )
         object.__setattr__(self, "goals", goals)
         object.__setattr__(self, "absorbing", absorbing)
 
@@ -250,12 +262,18 @@ class GridWorld:
         dtype = jnp.result_type(float)
         goal_active = np.ones(self.num_goals, bool) if goal_active is None else goal_active
         fields = {}
-        for name, value in (("goal_mean", goal_mean), ("goal_std", goal_std), ("goal_active", goal_active)):
+        for name, value in (
+            ("goal_mean", goal_mean),
+            ("goal_std", goal_std),
+            ("goal_active", goal_active),
+        ):
             value = np.asarray(value)
             if value.ndim == 0:
                 value = np.broadcast_to(value, (self.num_goals,))
             if value.shape != (self.num_goals,):
-                raise ValueError(f"{name} must be a scalar or have shape ({self.num_goals},); got {value.shape}")
+                raise ValueError(
+                    f"{name} must be a scalar or have shape ({self.num_goals},); got {value.shape}"
+                )
             fields[name] = value
         if not np.all(np.isfinite(fields["goal_mean"])):
             raise ValueError(f"goal_mean must be finite; got {goal_mean!r}")
@@ -280,7 +298,9 @@ class GridWorld:
         is_backward = action == BACKWARD
         turn = jnp.where(action == TURN_LEFT, -1, jnp.where(action == TURN_RIGHT, 1, 0))
         new_heading = (heading + turn) % NUM_HEADINGS
-        direction = (heading + 4 * is_backward + jnp.asarray(_OUTCOME_ROTATION)[outcome]) % NUM_HEADINGS
+        direction = (
+            heading + 4 * is_backward + jnp.asarray(_OUTCOME_ROTATION)[outcome]
+        ) % NUM_HEADINGS
         tx = x + jnp.where(is_move, jnp.asarray(_DX)[direction], 0)
         ty = y + jnp.where(is_move, jnp.asarray(_DY)[direction], 0)
         hit_wall = (tx < 0) | (tx >= self.width) | (ty < 0) | (ty >= self.height)
@@ -290,7 +310,10 @@ class GridWorld:
         goal_y = np.array([g[1] for g in self.goals], np.int32)
         moved = is_move & ~hit_wall
         goal_hit = (
-            (goal_x == nx[..., None]) & (goal_y == ny[..., None]) & params.goal_active & moved[..., None]
+            (goal_x == nx[..., None])
+            & (goal_y == ny[..., None])
+            & params.goal_active
+            & moved[..., None]
         )
         return Outcome(nx, ny, new_heading, hit_wall, is_backward, goal_hit)
 
@@ -311,7 +334,9 @@ class GridWorld:
         cell, heading = rank // NUM_HEADINGS, rank % NUM_HEADINGS
         # The rank-th free cell: walk the excluded cells in increasing order and
         # skip each one at or below the running index (one draw, no G-long logits).
-        order = sorted(range(self.num_goals), key=lambda g: self.goals[g][1] * self.width + self.goals[g][0])
+        order = sorted(
+            range(self.num_goals), key=lambda g: self.goals[g][1] * self.width + self.goals[g][0]
+        )
         for g in order:
             gx, gy = self.goals[g]
             cell = cell + (active[g] & (gy * self.width + gx <= cell))
@@ -355,9 +380,13 @@ class GridWorld:
         slip = params.slip
         u = jax.random.uniform(key_slip, dtype=slip.dtype)
         is_move = action >= FORWARD
-        outcome = jnp.where(is_move, jnp.where(u < slip / 2, 1, jnp.where(u < slip, 2, 0)), 0).astype(jnp.int32)
+        outcome = jnp.where(
+            is_move, jnp.where(u < slip / 2, 1, jnp.where(u < slip, 2, 0)), 0
+        ).astype(jnp.int32)
         result = self.outcome(state.x, state.y, state.heading, action, outcome, params)
-        goal_draw = params.goal_mean + params.goal_std * jax.random.normal(key_goal, dtype=params.goal_mean.dtype)
+        goal_draw = params.goal_mean + params.goal_std * jax.random.normal(
+            key_goal, dtype=params.goal_mean.dtype
+        )
         reward = (
             WALL_REWARD * result.hit_wall
             + BACKWARD_REWARD * result.is_backward
@@ -376,7 +405,9 @@ class GridWorld:
         prob = jnp.where(is_move, jnp.where(outcome == 0, 1 - slip, slip / 2), 1.0)
         info = {
             "slipped": outcome != 0,
-            "slip_direction": jnp.where(outcome == 1, -1, jnp.where(outcome == 2, 1, 0)).astype(jnp.int32),
+            "slip_direction": jnp.where(outcome == 1, -1, jnp.where(outcome == 2, 1, 0)).astype(
+                jnp.int32
+            ),
             "outcome": outcome,
             "hit_wall": result.hit_wall,
             "goal": jnp.where(entered, jnp.argmax(result.goal_hit), -1).astype(jnp.int32),

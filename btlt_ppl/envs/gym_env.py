@@ -28,6 +28,8 @@ imports it on demand.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium
 import jax
 import numpy as np
@@ -72,11 +74,15 @@ class GridWorldEnv(gymnasium.Env):
     ``hit_wall``, ``goal``, ``next_state`` and ``prob``.
     """
 
-    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    metadata: ClassVar[dict] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
-    def __init__(self, world: GridWorld | None = None, params: EnvParams | None = None, render_mode=None):
+    def __init__(
+        self, world: GridWorld | None = None, params: EnvParams | None = None, render_mode=None
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None, 'ansi' or 'rgb_array'; got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None, 'ansi' or 'rgb_array'; got {render_mode!r}"
+            )
         self.world = GridWorld() if world is None else world
         self.params = self.world.default_params() if params is None else params
         self.render_mode = render_mode
@@ -99,7 +105,9 @@ class GridWorldEnv(gymnasium.Env):
         try:
             x, y, heading = (int(v) for v in placed)
         except (TypeError, ValueError):
-            raise ValueError(f"options['state'] must be (x, y, heading) integers; got {placed!r}") from None
+            raise ValueError(
+                f"options['state'] must be (x, y, heading) integers; got {placed!r}"
+            ) from None
         world = self.world
         if not (0 <= x < world.width and 0 <= y < world.height and 0 <= heading < NUM_HEADINGS):
             raise ValueError(
@@ -109,7 +117,9 @@ class GridWorldEnv(gymnasium.Env):
         active = np.asarray(self.params.goal_active)
         for g, cell in enumerate(world.goals):
             if cell == (x, y) and active[g] and world.absorbing[g]:
-                raise ValueError(f"options['state'] = {placed!r} is on absorbing goal {g}, a terminal cell")
+                raise ValueError(
+                    f"options['state'] = {placed!r} is on absorbing goal {g}, a terminal cell"
+                )
         return EnvState(*(np.int32(v) for v in (x, y, heading)), np.bool_(False), np.int32(0))
 
     def reset(self, *, seed=None, options=None):
@@ -148,7 +158,9 @@ class GridWorldEnv(gymnasium.Env):
             raise ValueError(f"action must be an integer in [0, {NUM_ACTIONS}); got {action!r}")
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        obs, state, reward, done, info = self._step_fn(self._next_key(), self._state, int(action), self.params)
+        obs, state, reward, done, info = self._step_fn(
+            self._next_key(), self._state, int(action), self.params
+        )
         self._state = state
         info = {name: np.asarray(value).item() for name, value in jax.device_get(info).items()}
         return int(obs), float(reward), bool(done), False, info
@@ -195,4 +207,6 @@ class GridWorldEnv(gymnasium.Env):
 def register_envs() -> None:
     """Register ``btlt/GridWorld-v0`` (1,000-step time limit) with Gymnasium, once."""
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="btlt_ppl.envs.gym_env:GridWorldEnv", max_episode_steps=1000)
+        gymnasium.register(
+            id=ENV_ID, entry_point="btlt_ppl.envs.gym_env:GridWorldEnv", max_episode_steps=1000
+        )

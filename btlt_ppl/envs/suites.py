@@ -69,7 +69,9 @@ class TaskSuite:
     def task(self, i: int) -> EnvParams:
         """The parameters of task ``i``."""
         if not -self.num_tasks <= i < self.num_tasks:
-            raise IndexError(f"task index must lie in [{-self.num_tasks}, {self.num_tasks}); got {i}")
+            raise IndexError(
+                f"task index must lie in [{-self.num_tasks}, {self.num_tasks}); got {i}"
+            )
         return jax.tree.map(lambda v: v[i], self.params)
 
 
@@ -98,15 +100,19 @@ def check_mgmdp(suite: TaskSuite) -> TaskSuite:
     for name in ("goal_mean", "goal_std", "goal_active"):
         shape = np.shape(getattr(params, name))
         if shape != (n, world.num_goals):
-            raise ValueError(f"suite params.{name} must have shape {(n, world.num_goals)}; got {shape}")
+            raise ValueError(
+                f"suite params.{name} must have shape {(n, world.num_goals)}; got {shape}"
+            )
     if n and not np.all(slip == slip[0]):
-        raise ValueError(f"MGMDP property violated: tasks must share one slip; got {sorted(set(slip.tolist()))}")
+        raise ValueError(
+            f"MGMDP property violated: tasks must share one slip; got {sorted(set(slip.tolist()))}"
+        )
     active = np.asarray(params.goal_active)
     for g, absorbing in enumerate(world.absorbing):
         if absorbing and n and not (active[:, g].all() or not active[:, g].any()):
             raise ValueError(
-                f"MGMDP property violated: absorbing goal {g} at {world.goals[g]} is active in some tasks "
-                "only, so episodes end at different cells"
+                f"MGMDP property violated: absorbing goal {g} at {world.goals[g]} is active in "
+                "some tasks only, so episodes end at different cells"
             )
     return suite
 
@@ -175,8 +181,22 @@ def four_corner_suite(
 
     Parameters
     ----------
+    num_tasks : int
+        Number of tasks, at least 1.
+    slip : float
+        The one slip probability of every task, in [0, 1].
     key : PRNG key or int
         Seed; the same key gives the same suite.
+    width, height : int
+        Grid size.
+    mean_range, std_range : (float, float)
+        Uniform ranges of the goals' means and standard deviations (module
+        constants ``DEFAULT_MEAN_RANGE`` and ``DEFAULT_STD_RANGE``).
+
+    Raises
+    ------
+    ValueError
+        When an argument is outside the range stated above.
     """
     _check_num_tasks(num_tasks)
     _check_ranges(mean_range, std_range)
@@ -195,7 +215,7 @@ def single_goal_suite(
     mean_range=DEFAULT_MEAN_RANGE,
     std_range=DEFAULT_STD_RANGE,
 ) -> TaskSuite:
-    """One goal per task, at distinct random cells; goals are non-absorbing.
+    r"""One goal per task, at distinct random cells; goals are non-absorbing.
 
     The world's goals are the union of the tasks' cells and task ``i`` activates
     only its own (``goal_active`` one-hot), so one static world serves all
@@ -205,13 +225,22 @@ def single_goal_suite(
     non-absorbing goal pays on every entry, so an agent may collect it
     repeatedly by stepping out and back in. Only the start distribution
     (non-goal cells) differs between tasks; it is not part of
-    :math:`P(s' \\mid s, a)`.
+    :math:`P(s' \mid s, a)`.
 
     Parameters
     ----------
+    num_tasks : int
+        Number of tasks, at least 1.
+    slip : float
+        The one slip probability of every task, in [0, 1].
     key : PRNG key or int
         Seed of the cells and the goals' means and stds (drawn as in
         :func:`four_corner_suite`).
+    width, height : int
+        Grid size.
+    mean_range, std_range : (float, float)
+        Uniform ranges of the goals' means and standard deviations (module
+        constants ``DEFAULT_MEAN_RANGE`` and ``DEFAULT_STD_RANGE``).
 
     Raises
     ------
@@ -221,10 +250,17 @@ def single_goal_suite(
     _check_num_tasks(num_tasks)
     _check_ranges(mean_range, std_range)
     if num_tasks >= width * height:
-        raise ValueError(f"num_tasks must be < width * height = {width * height} (distinct goal cells)")
+        raise ValueError(
+            f"num_tasks must be < width * height = {width * height} (distinct goal cells)"
+        )
     key_cells, key_goals = jax.random.split(_as_key(key))
     cells = np.asarray(jax.random.choice(key_cells, width * height, (num_tasks,), replace=False))
-    world = GridWorld(width, height, goals=tuple((int(c % width), int(c // width)) for c in cells), absorbing=False)
+    world = GridWorld(
+        width,
+        height,
+        goals=tuple((int(c % width), int(c // width)) for c in cells),
+        absorbing=False,
+    )
     mean, std = _draw_goals(key_goals, (num_tasks,), mean_range, std_range)
     tasks = [
         world.make_params(slip, mean[i], std[i], goal_active=np.arange(num_tasks) == i)
@@ -250,14 +286,24 @@ def two_goal_suite(base: TaskSuite, task: int, far_mean=10.0, far_std=1.0) -> Ta
         When every corner is already a goal cell of ``base``.
     """
     world = base.world
-    corners = [(0, 0), (world.width - 1, 0), (0, world.height - 1), (world.width - 1, world.height - 1)]
+    corners = [
+        (0, 0),
+        (world.width - 1, 0),
+        (0, world.height - 1),
+        (world.width - 1, world.height - 1),
+    ]
     params = base.task(task)
     active_cells = [cell for g, cell in enumerate(world.goals) if bool(params.goal_active[g])]
     free = [c for c in corners if c not in world.goals]
     if not free:
         raise ValueError("every corner is already a goal cell; no far goal can be added")
-    far = max(free, key=lambda c: min(max(abs(c[0] - gx), abs(c[1] - gy)) for gx, gy in active_cells or [c]))
-    extended = GridWorld(world.width, world.height, goals=world.goals + (far,), absorbing=world.absorbing + (False,))
+    far = max(
+        free,
+        key=lambda c: min(max(abs(c[0] - gx), abs(c[1] - gy)) for gx, gy in active_cells or [c]),
+    )
+    extended = GridWorld(
+        world.width, world.height, goals=world.goals + (far,), absorbing=world.absorbing + (False,)
+    )
 
     def extend(p, active):
         return extended.make_params(
