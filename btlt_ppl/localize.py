@@ -678,7 +678,7 @@ class Localizer(NamedTuple):
     def recompute(self, state: LocalizerState) -> LocalizerState:
         """Every sum recomputed from ``state.stats`` over all pairs, ``O(n_tasks P)``."""
         terms = self._terms(self.tables, self.target_prior, state.stats)
-        btlt, trivial, sq_dist, exceed = (jnp.sum(x, axis=0) for x in terms)
+        btlt, trivial, sq_dist, exceed = (jnp.sum(x, axis=0, dtype=x.dtype) for x in terms)
         return state._replace(
             log_lik_btlt=btlt, log_lik_trivial=trivial, sq_dist_mse=sq_dist, num_exceed=exceed
         )

@@ -51,6 +51,8 @@ UPDATE = jax.jit(LOCALIZER.update)
 
 def assert_state_equals_recompute(localizer, state):
     full = localizer.recompute(state)
+    # Same dtypes, so that recompute can run inside lax.scan too.
+    assert jax.tree.map(lambda x: x.dtype, full) == jax.tree.map(lambda x: x.dtype, state)
     for field in ("log_lik_btlt", "log_lik_trivial", "sq_dist_mse"):
         np.testing.assert_allclose(getattr(state, field), getattr(full, field), rtol=RTOL, atol=1e-12, err_msg=field)
     np.testing.assert_array_equal(state.num_exceed, full.num_exceed)
