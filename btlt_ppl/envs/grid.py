@@ -111,7 +111,7 @@ class EnvParams(NamedTuple):
 
 
 class EnvState(NamedTuple):
-    """Dynamic state: position, heading, whether the episode ended, step count."""
+    """Dynamic state (int32 position, heading and step count; bool episode end)."""
 
     x: jnp.ndarray
     y: jnp.ndarray
