@@ -27,11 +27,11 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jax.numpy as jnp
+import numpy as np
 
-from btlt_ppl import NormalGamma, across_library_prior  # noqa: E402
-from btlt_ppl.localize import Localizer  # noqa: E402
+from btlt_ppl import NormalGamma, across_library_prior
+from btlt_ppl.localize import Localizer
 
 
 def make_localizer(num_tasks: int, num_pairs: int, dtype, seed: int = 0) -> Localizer:
@@ -80,22 +80,32 @@ def recompute_step(localizer, state, pair, reward):
 
 def inputs(key, shape, num_pairs, dtype):
     key_pair, key_reward = jax.random.split(key)
-    return jax.random.randint(key_pair, shape, 0, num_pairs), jax.random.normal(key_reward, shape, dtype)
+    return jax.random.randint(key_pair, shape, 0, num_pairs), jax.random.normal(
+        key_reward, shape, dtype
+    )
 
 
-def bench(dtype, num_steps: int, num_recompute_steps: int, num_seeds: int, seed_steps: int, repeats: int) -> dict:
+def bench(
+    dtype, num_steps: int, num_recompute_steps: int, num_seeds: int, seed_steps: int, repeats: int
+) -> dict:
     key_anytime, key_seeds = jax.random.split(jax.random.key(0))
     big = make_localizer(1000, 3200, dtype)
     pairs, rewards = inputs(key_anytime, (num_steps,), big.num_pairs, dtype)
     anytime = num_steps / best_seconds(scan_fn(anytime_step), big, pairs, rewards, repeats=repeats)
     short = (pairs[:num_recompute_steps], rewards[:num_recompute_steps])
-    recompute = num_recompute_steps / best_seconds(scan_fn(recompute_step), big, *short, repeats=repeats)
+    recompute = num_recompute_steps / best_seconds(
+        scan_fn(recompute_step), big, *short, repeats=repeats
+    )
 
     small = make_localizer(14, 3200, dtype)
     seed_pairs, seed_rewards = inputs(key_seeds, (num_seeds, seed_steps), small.num_pairs, dtype)
     rollout = scan_fn(anytime_step)
     batched = jax.jit(jax.vmap(rollout, in_axes=(None, 0, 0)))
-    seeds = num_seeds * seed_steps / best_seconds(batched, small, seed_pairs, seed_rewards, repeats=repeats)
+    seeds = (
+        num_seeds
+        * seed_steps
+        / best_seconds(batched, small, seed_pairs, seed_rewards, repeats=repeats)
+    )
     return {
         "anytime_updates_per_s": anytime,
         "recompute_updates_per_s": recompute,
@@ -107,13 +117,17 @@ def bench(dtype, num_steps: int, num_recompute_steps: int, num_seeds: int, seed_
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="anytime updates per timed run")
-    parser.add_argument("--recompute-steps", type=int, default=200, help="full-recompute steps per timed run")
+    parser.add_argument(
+        "--recompute-steps", type=int, default=200, help="full-recompute steps per timed run"
+    )
     parser.add_argument("--seeds", type=int, default=256)
     parser.add_argument("--seed-steps", type=int, default=2_000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     results = {
-        name: bench(dtype, args.steps, args.recompute_steps, args.seeds, args.seed_steps, args.repeats)
+        name: bench(
+            dtype, args.steps, args.recompute_steps, args.seeds, args.seed_steps, args.repeats
+        )
         for name, dtype in (("float32", jnp.float32), ("float64", jnp.float64))
     }
     print(
@@ -121,9 +135,18 @@ def main() -> None:
             {
                 "benchmark": "localizer",
                 "sizes": {
-                    "anytime": {"tasks": 1000, "pairs": 3200, "steps": args.steps,
-                                "recompute_steps": args.recompute_steps},
-                    "seeds": {"tasks": 14, "pairs": 3200, "seeds": args.seeds, "steps": args.seed_steps},
+                    "anytime": {
+                        "tasks": 1000,
+                        "pairs": 3200,
+                        "steps": args.steps,
+                        "recompute_steps": args.recompute_steps,
+                    },
+                    "seeds": {
+                        "tasks": 14,
+                        "pairs": 3200,
+                        "seeds": args.seeds,
+                        "steps": args.seed_steps,
+                    },
                 },
                 "targets": {"anytime_updates_per_s": 1e5},
                 "results": results,

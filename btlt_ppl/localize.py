@@ -75,9 +75,7 @@ def _check_library(library: NormalGamma, *, need_variance: bool) -> tuple[int, .
     library.validate()
     shape = np.broadcast_shapes(*(np.shape(x) for x in library))
     if len(shape) == 0 or shape[0] == 0:
-        raise ValueError(
-            f"library must have a leading task axis of length >= 1; got shape {shape}"
-        )
+        raise ValueError(f"library must have a leading task axis of length >= 1; got shape {shape}")
     alpha = concrete(library.alpha)
     if need_variance and alpha is not None:
         bad = np.broadcast_to(alpha, shape) <= 1
@@ -184,7 +182,8 @@ def _btlt_term(tables: LibraryTables, target_mean, count, min_samples):
     term = (
         tables.log_norm_btlt
         + 0.5 * jnp.log(n)
-        - (tables.alpha + 0.5) * jnp.log1p(n * (target_mean - tables.theta) ** 2 * tables.inv_two_beta)
+        - (tables.alpha + 0.5)
+        * jnp.log1p(n * (target_mean - tables.theta) ** 2 * tables.inv_two_beta)
     )
     return jnp.where(used, term, 0.0)
 
@@ -192,7 +191,10 @@ def _btlt_term(tables: LibraryTables, target_mean, count, min_samples):
 def _trivial_term(tables: LibraryTables, stats: RewardStats, min_samples):
     r""":math:`\sum_j \log\mathcal N(r_j; \theta_i, v_i)` of one pair from its statistics, 0 below ``min_samples``."""
     count, mean, m2 = stats
-    term = -0.5 * count * tables.log_norm_trivial - (m2 + count * (mean - tables.theta) ** 2) * tables.inv_two_var
+    term = (
+        -0.5 * count * tables.log_norm_trivial
+        - (m2 + count * (mean - tables.theta) ** 2) * tables.inv_two_var
+    )
     return jnp.where(count >= min_samples, term, 0.0)
 
 
@@ -371,8 +373,14 @@ def log_task_posterior(log_likelihood, log_prior=None):
             raise ValueError(
                 f"log_likelihood must have a non-empty task axis (last); got shape {value.shape}"
             )
-        if np.isnan(value).any() or np.isposinf(value).any() or np.isneginf(value).all(axis=-1).any():
-            raise ValueError("log_likelihood must hold no NaN or +inf and a finite entry for some task")
+        if (
+            np.isnan(value).any()
+            or np.isposinf(value).any()
+            or np.isneginf(value).all(axis=-1).any()
+        ):
+            raise ValueError(
+                "log_likelihood must hold no NaN or +inf and a finite entry for some task"
+            )
     log_joint = jnp.asarray(log_likelihood)
     if log_prior is not None:
         _check_log_prior(log_prior, log_joint.shape[-1])
@@ -415,7 +423,9 @@ class NoveltyResult(NamedTuple):
     num_tested: jnp.ndarray
 
 
-def novelty_test(library_task: NormalGamma, target: NormalGamma, count, confidence=0.95, min_samples=7) -> NoveltyResult:
+def novelty_test(
+    library_task: NormalGamma, target: NormalGamma, count, confidence=0.95, min_samples=7
+) -> NoveltyResult:
     r"""Test :math:`H_0: k = g` pair by pair (Carroll & Seppi, section 4).
 
     For every pair with :math:`n_k \ge` ``min_samples``,
@@ -558,7 +568,7 @@ class Localizer(NamedTuple):
         min_samples=1,
         confidence=0.95,
         novelty_min_samples=7,
-    ) -> "Localizer":
+    ) -> Localizer:
         r"""Check the arguments and precompute the library tables.
 
         Parameters
@@ -590,7 +600,9 @@ class Localizer(NamedTuple):
         """
         shape = _check_library(library, need_variance=True)
         target_prior.validate()
-        _check_pairs(shape[1:], **{f"target_prior.{k}": v for k, v in target_prior._asdict().items()})
+        _check_pairs(
+            shape[1:], **{f"target_prior.{k}": v for k, v in target_prior._asdict().items()}
+        )
         check_in_open_interval("confidence", confidence, 0.0, 1.0)
         _check_min_samples("min_samples", min_samples)
         _check_min_samples("novelty_min_samples", novelty_min_samples)
@@ -599,9 +611,13 @@ class Localizer(NamedTuple):
         if log_prior is None:
             log_prior = jnp.zeros(num_tasks, dtype)
         _check_log_prior(log_prior, num_tasks)
-        flat = NormalGamma(*(jnp.broadcast_to(x, shape).reshape(num_tasks, num_pairs) for x in library))
+        flat = NormalGamma(
+            *(jnp.broadcast_to(x, shape).reshape(num_tasks, num_pairs) for x in library)
+        )
         tables = LibraryTables(*(x.T for x in _tables(flat)))
-        prior = NormalGamma(*(jnp.broadcast_to(x, shape[1:]).reshape(num_pairs) for x in target_prior))
+        prior = NormalGamma(
+            *(jnp.broadcast_to(x, shape[1:]).reshape(num_pairs) for x in target_prior)
+        )
         return cls(
             tables=tables,
             target_prior=prior,
@@ -629,7 +645,9 @@ class Localizer(NamedTuple):
             btlt=_btlt_term(tables, target.theta, stats_b.count, self.min_samples),
             trivial=_trivial_term(tables, stats_b, self.min_samples),
             sq_dist=_sq_dist_term(tables, target.theta, stats_b.count, self.min_samples),
-            exceed=_exceed_term(tables, target, stats_b.count, self.critical_value, self.novelty_min_samples),
+            exceed=_exceed_term(
+                tables, target, stats_b.count, self.critical_value, self.novelty_min_samples
+            ),
         )
 
     def init(self) -> LocalizerState:
@@ -657,7 +675,9 @@ class Localizer(NamedTuple):
         """
         value = concrete(pair)
         if value is not None and (
-            value.ndim != 0 or not np.issubdtype(value.dtype, np.integer) or not 0 <= value < self.num_pairs
+            value.ndim != 0
+            or not np.issubdtype(value.dtype, np.integer)
+            or not 0 <= value < self.num_pairs
         ):
             raise ValueError(f"pair must be an integer in [0, {self.num_pairs}); got {pair!r}")
         row = LibraryTables(*(x[pair] for x in self.tables))

@@ -63,7 +63,9 @@ def _logits(library: NormalGamma, log_prior):
     return jnp.zeros(num_tasks) if log_prior is None else jnp.asarray(log_prior)
 
 
-def task_identity_model(library: NormalGamma, count, log_prior=None, target_mean=None, min_samples=1) -> None:
+def task_identity_model(
+    library: NormalGamma, count, log_prior=None, target_mean=None, min_samples=1
+) -> None:
     r"""Categorical task index with the BTLT likelihood of the target's per-pair means.
 
     Sites: ``task`` (:math:`T`) and ``target_mean`` (:math:`\theta_{k,p}`,
@@ -100,7 +102,9 @@ def _mean_scale(library: NormalGamma, count):
     return jnp.sqrt(library.beta / (library.alpha * count))
 
 
-def task_identity_joint_model(library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None) -> None:
+def task_identity_joint_model(
+    library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None
+) -> None:
     r"""Task, latent per-pair means and observed sample means (module docstring).
 
     Sites: ``task``; ``mu`` (:math:`\mu_p`) and ``sample_mean``
@@ -127,7 +131,9 @@ def task_identity_joint_model(library: NormalGamma, count, obs_scale, log_prior=
         numpyro.sample("sample_mean", dist.Normal(mu, obs_scale), obs=sample_mean)
 
 
-def task_identity_joint_enumerated_model(library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None) -> None:
+def task_identity_joint_enumerated_model(
+    library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None
+) -> None:
     r""":func:`task_identity_joint_model` with the task summed out by hand, for NUTS.
 
     .. math::
@@ -144,7 +150,9 @@ def task_identity_joint_enumerated_model(library: NormalGamma, count, obs_scale,
     with numpyro.plate("pair", jnp.shape(count)[0]):
         mu = numpyro.sample("mu", dist.ImproperUniform(dist.constraints.real, (), ()))
         numpyro.sample("sample_mean", dist.Normal(mu, obs_scale), obs=sample_mean)
-    log_joint = log_pi + jnp.sum(dist.Normal(library.theta, _mean_scale(library, count)).log_prob(mu), axis=-1)
+    log_joint = log_pi + jnp.sum(
+        dist.Normal(library.theta, _mean_scale(library, count)).log_prob(mu), axis=-1
+    )
     numpyro.factor("task_marginal", logsumexp(log_joint))
     numpyro.deterministic("task_probs", jax.nn.softmax(log_joint))
 
@@ -168,13 +176,24 @@ def joint_log_likelihood(library: NormalGamma, count, obs_scale, sample_mean):
 #: ``jax.vmap`` rather than NumPyro's ``"vectorized"``. ``nuts`` needs a model
 #: without discrete sites.
 KERNELS = {
-    "discrete_hmc_gibbs": (lambda model: DiscreteHMCGibbs(NUTS(model)), jax.vmap, "hmc_state.diverging"),
+    "discrete_hmc_gibbs": (
+        lambda model: DiscreteHMCGibbs(NUTS(model)),
+        jax.vmap,
+        "hmc_state.diverging",
+    ),
     "nuts": (NUTS, "vectorized", "diverging"),
 }
 
 
 def sample_task_identity(
-    key, model, sampler: str, *, num_warmup: int = 1000, num_samples: int = 1000, num_chains: int = 2, **model_kwargs
+    key,
+    model,
+    sampler: str,
+    *,
+    num_warmup: int = 1000,
+    num_samples: int = 1000,
+    num_chains: int = 2,
+    **model_kwargs,
 ) -> dict[str, jnp.ndarray]:
     """Run ``sampler`` (a key of :data:`KERNELS`) on ``model(**model_kwargs)``.
 

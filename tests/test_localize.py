@@ -58,7 +58,7 @@ def target_of(stats):
 def case():
     rng = np.random.default_rng(42)
     library = random_library(rng)
-    counts, rewards = random_rewards(rng)
+    _counts, rewards = random_rewards(rng)
     stats = stats_of(rewards)
     return library, rewards, stats, target_of(stats)
 
@@ -120,10 +120,14 @@ def test_unvisited_pairs_do_not_contribute(case):
     # Changing the library at a pair with n_k = 0 (pair (0, 0) by construction)
     # must leave every method unchanged.
     moved = library._replace(theta=library.theta.at[:, 0, 0].add(100.0))
-    for fn, data in [(btlt_log_likelihood, (target, rewards_stats.count)), (mse_distance, (target, rewards_stats.count))]:
+    for fn, data in [
+        (btlt_log_likelihood, (target, rewards_stats.count)),
+        (mse_distance, (target, rewards_stats.count)),
+    ]:
         np.testing.assert_array_equal(fn(library, *data), fn(moved, *data))
     np.testing.assert_array_equal(
-        trivial_bayes_log_likelihood(library, rewards_stats), trivial_bayes_log_likelihood(moved, rewards_stats)
+        trivial_bayes_log_likelihood(library, rewards_stats),
+        trivial_bayes_log_likelihood(moved, rewards_stats),
     )
 
 
@@ -147,7 +151,9 @@ def test_novelty_test_matches_scipy_normal_quantile(case, confidence, min_sample
 
 def test_novelty_test_flags_a_far_target_and_keeps_a_matching_one():
     shape = (6,)
-    task = NormalGamma(jnp.zeros(shape), jnp.full(shape, 500.0), jnp.full(shape, 250.0), jnp.full(shape, 250.0))
+    task = NormalGamma(
+        jnp.zeros(shape), jnp.full(shape, 500.0), jnp.full(shape, 250.0), jnp.full(shape, 250.0)
+    )
     count = jnp.full(shape, 20.0)
     prior = subjective_prior(0.0, 1.0, 2.0, 1.0, shape=shape)
     near = posterior(prior, RewardStats(count, jnp.zeros(shape), count))
@@ -161,7 +167,9 @@ def test_novelty_test_flags_a_far_target_and_keeps_a_matching_one():
 def test_task_posterior_matches_scipy_softmax_with_a_prior():
     log_lik = np.array([-3.0, 0.5, -1.0, 2.0])
     log_prior = np.log([0.1, 0.2, 0.3, 0.4])
-    np.testing.assert_allclose(task_posterior(log_lik, log_prior), special.softmax(log_lik + log_prior), rtol=RTOL)
+    np.testing.assert_allclose(
+        task_posterior(log_lik, log_prior), special.softmax(log_lik + log_prior), rtol=RTOL
+    )
     np.testing.assert_allclose(task_posterior(log_lik), special.softmax(log_lik), rtol=RTOL)
 
 
@@ -187,7 +195,10 @@ def test_probabilities_stay_finite_with_a_hundred_thousand_pairs():
     count = jnp.full(num_pairs, 1e3)
     stats = RewardStats(count, library.theta[1], count * 1e-4)
     target = posterior(subjective_prior(shape=(num_pairs,)), stats)
-    for log_lik in (btlt_log_likelihood(library, target, count), trivial_bayes_log_likelihood(library, stats)):
+    for log_lik in (
+        btlt_log_likelihood(library, target, count),
+        trivial_bayes_log_likelihood(library, stats),
+    ):
         # Task 1 wins by an astronomical margin: the others' log-likelihoods
         # are below -1e8, far past exp's underflow.
         assert float(jnp.max(log_lik) - jnp.sort(log_lik)[-2]) > 1e8
@@ -206,16 +217,22 @@ def test_permuting_the_tasks_permutes_the_posterior(case):
         (lambda lib, s: trivial_bayes_log_likelihood(lib, s), (rewards_stats,)),
     ]:
         probs = task_posterior(fn(library, *data), log_prior)
-        np.testing.assert_allclose(task_posterior(fn(permuted, *data), log_prior[order]), probs[order], rtol=RTOL)
+        np.testing.assert_allclose(
+            task_posterior(fn(permuted, *data), log_prior[order]), probs[order], rtol=RTOL
+        )
     np.testing.assert_allclose(
-        mse_distance(permuted, target, rewards_stats.count), mse_distance(library, target, rewards_stats.count)[order], rtol=RTOL
+        mse_distance(permuted, target, rewards_stats.count),
+        mse_distance(library, target, rewards_stats.count)[order],
+        rtol=RTOL,
     )
 
 
 @pytest.mark.parametrize("scale, shift", [(3.0, -7.0), (0.01, 2.5), (-2.0, 1.0)])
 def test_an_affine_change_of_rewards_and_priors_leaves_the_posterior_unchanged(case, scale, shift):
     library, rewards, rewards_stats, target = case
-    moved_library = library._replace(theta=scale * library.theta + shift, beta=scale**2 * library.beta)
+    moved_library = library._replace(
+        theta=scale * library.theta + shift, beta=scale**2 * library.beta
+    )
     moved_rewards = np.vectorize(lambda r: scale * r + shift, otypes=[object])(rewards)
     moved_stats = stats_of(moved_rewards)
     prior = subjective_prior(0.0, 1.0, 2.0, 1.0, shape=SHAPE)
@@ -242,7 +259,9 @@ def test_an_affine_change_of_rewards_and_priors_leaves_the_posterior_unchanged(c
         rtol=1e-9,
     )
     np.testing.assert_allclose(
-        mse_distance(moved_library, moved_target, count), scale**2 * mse_distance(library, target, count), rtol=1e-9
+        mse_distance(moved_library, moved_target, count),
+        scale**2 * mse_distance(library, target, count),
+        rtol=1e-9,
     )
 
 
@@ -275,7 +294,12 @@ def test_min_samples_below_one_or_not_an_integer_is_refused(case, min_samples):
     with pytest.raises(ValueError, match="min_samples must be an integer >= 1"):
         btlt_log_likelihood(library, target, rewards_stats.count, min_samples)
     with pytest.raises(ValueError, match="min_samples must be an integer >= 1"):
-        novelty_test(NormalGamma(*(x[0] for x in library)), target, rewards_stats.count, min_samples=min_samples)
+        novelty_test(
+            NormalGamma(*(x[0] for x in library)),
+            target,
+            rewards_stats.count,
+            min_samples=min_samples,
+        )
 
 
 def test_log_prior_of_the_wrong_length_is_refused():

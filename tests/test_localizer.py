@@ -7,7 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from btlt_ppl import NormalGamma, RewardStats, across_library_prior, posterior, task_frequency_log_prior
+from btlt_ppl import (
+    NormalGamma,
+    RewardStats,
+    across_library_prior,
+    posterior,
+    task_frequency_log_prior,
+)
 from btlt_ppl.localize import (
     Localizer,
     btlt_log_likelihood,
@@ -54,7 +60,9 @@ def assert_state_equals_recompute(localizer, state):
     # Same dtypes, so that recompute can run inside lax.scan too.
     assert jax.tree.map(lambda x: x.dtype, full) == jax.tree.map(lambda x: x.dtype, state)
     for field in ("log_lik_btlt", "log_lik_trivial", "sq_dist_mse"):
-        np.testing.assert_allclose(getattr(state, field), getattr(full, field), rtol=RTOL, atol=1e-12, err_msg=field)
+        np.testing.assert_allclose(
+            getattr(state, field), getattr(full, field), rtol=RTOL, atol=1e-12, err_msg=field
+        )
     np.testing.assert_array_equal(state.num_exceed, full.num_exceed)
 
 
@@ -84,7 +92,9 @@ def test_a_long_sequence_inside_scan_equals_the_full_recompute():
     num_steps = 5_000
     pairs = jnp.asarray(rng.integers(0, NUM_PAIRS, num_steps))
     # A skewed mixture (rare large rewards), like slip next to a goal.
-    rewards = jnp.asarray(np.where(rng.random(num_steps) < 0.05, 10.0, 0.0) + rng.normal(0, 0.3, num_steps))
+    rewards = jnp.asarray(
+        np.where(rng.random(num_steps) < 0.05, 10.0, 0.0) + rng.normal(0, 0.3, num_steps)
+    )
 
     def step(state, x):
         return LOCALIZER.update(state, *x), None
@@ -99,16 +109,27 @@ def test_recompute_equals_the_batch_functions():
     state = run(LOCALIZER, UPDATE, pairs, rng.normal(0, 1, 25))
     stats = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
     target = posterior(across_library_prior(LIBRARY), stats)
-    np.testing.assert_allclose(state.log_lik_btlt, btlt_log_likelihood(LIBRARY, target, stats.count, 2), rtol=RTOL)
-    np.testing.assert_allclose(state.log_lik_trivial, trivial_bayes_log_likelihood(LIBRARY, stats, 2), rtol=RTOL)
-    np.testing.assert_allclose(state.sq_dist_mse, mse_distance(LIBRARY, target, stats.count, 2), rtol=RTOL)
+    np.testing.assert_allclose(
+        state.log_lik_btlt, btlt_log_likelihood(LIBRARY, target, stats.count, 2), rtol=RTOL
+    )
+    np.testing.assert_allclose(
+        state.log_lik_trivial, trivial_bayes_log_likelihood(LIBRARY, stats, 2), rtol=RTOL
+    )
+    np.testing.assert_allclose(
+        state.sq_dist_mse, mse_distance(LIBRARY, target, stats.count, 2), rtol=RTOL
+    )
     exceed = [
         int(jnp.sum(jnp.abs(r.z) > r.critical_value))
-        for r in (novelty_test(NormalGamma(*(x[i] for x in LIBRARY)), target, stats.count, 0.9, 3) for i in range(NUM_TASKS))
+        for r in (
+            novelty_test(NormalGamma(*(x[i] for x in LIBRARY)), target, stats.count, 0.9, 3)
+            for i in range(NUM_TASKS)
+        )
     ]
     np.testing.assert_array_equal(state.num_exceed, exceed)
     log_prior = task_frequency_log_prior(jnp.array([3.0, 0.0, 1.0, 5.0]))
-    np.testing.assert_allclose(LOCALIZER.posterior(state), task_posterior(state.log_lik_btlt, log_prior), rtol=RTOL)
+    np.testing.assert_allclose(
+        LOCALIZER.posterior(state), task_posterior(state.log_lik_btlt, log_prior), rtol=RTOL
+    )
     best = int(jnp.argmax(LOCALIZER.posterior(state)))
     assert LOCALIZER.best_task(state) == best
     assert LOCALIZER.best_task(state, "mse") == int(jnp.argmin(state.sq_dist_mse))
@@ -118,7 +139,9 @@ def test_recompute_equals_the_batch_functions():
 def test_init_gives_the_prior_and_no_novelty():
     state = LOCALIZER.init()
     np.testing.assert_allclose(
-        LOCALIZER.posterior(state, "trivial_bayes"), np.array([4.0, 1.0, 2.0, 6.0]) / 13.0, rtol=1e-12
+        LOCALIZER.posterior(state, "trivial_bayes"),
+        np.array([4.0, 1.0, 2.0, 6.0]) / 13.0,
+        rtol=1e-12,
     )
     assert not LOCALIZER.is_novel(state)
 
@@ -129,13 +152,17 @@ def test_the_localizer_finds_a_library_task_and_flags_a_novel_one():
     pairs = rng.integers(0, NUM_PAIRS, num_steps)
     theta = np.asarray(LIBRARY.theta).reshape(NUM_TASKS, NUM_PAIRS)
     sigma = np.sqrt(np.asarray(LIBRARY.beta / (LIBRARY.alpha - 1)).reshape(NUM_TASKS, NUM_PAIRS))
-    known = run(LOCALIZER, UPDATE, pairs, theta[2, pairs] + sigma[2, pairs] * rng.normal(size=num_steps))
+    known = run(
+        LOCALIZER, UPDATE, pairs, theta[2, pairs] + sigma[2, pairs] * rng.normal(size=num_steps)
+    )
     assert LOCALIZER.posterior(known)[2] > 0.99
     # Shifting one pair's mean by 3 (several reward sds) makes a task the
     # library does not hold.
     novel_means = theta[2].copy()
     novel_means[4] += 3.0
-    novel = run(LOCALIZER, UPDATE, pairs, novel_means[pairs] + sigma[2, pairs] * rng.normal(size=num_steps))
+    novel = run(
+        LOCALIZER, UPDATE, pairs, novel_means[pairs] + sigma[2, pairs] * rng.normal(size=num_steps)
+    )
     assert LOCALIZER.is_novel(novel)
 
 

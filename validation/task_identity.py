@@ -38,8 +38,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-
-from btlt_ppl.localize import btlt_log_likelihood, task_posterior
 from btlt_ppl.models.task_identity import (
     joint_log_likelihood,
     sample_task_identity,
@@ -47,9 +45,11 @@ from btlt_ppl.models.task_identity import (
     task_identity_joint_model,
     task_identity_model,
 )
+from btlt_ppl.validation._result import make_result
+
+from btlt_ppl.localize import btlt_log_likelihood, task_posterior
 from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats
 from btlt_ppl.priors import across_library_prior
-from btlt_ppl.validation._result import make_result
 
 __all__ = ["CASES", "Scenario", "scenario", "task_identity_conjugacy", "task_identity_suite"]
 
@@ -101,7 +101,9 @@ def scenario(seed: int = 0) -> Scenario:
     sample_mean = np.array([float(s.mean) if s is not None else 0.0 for s in stats])
     m2 = np.array([float(s.m2) if s is not None else 0.0 for s in stats])
     target = posterior(across_library_prior(library), RewardStats(count, sample_mean, m2))
-    return Scenario(library, count, np.asarray(target.theta), sample_mean, 1 / np.sqrt(np.maximum(count, 1)))
+    return Scenario(
+        library, count, np.asarray(target.theta), sample_mean, 1 / np.sqrt(np.maximum(count, 1))
+    )
 
 
 def _case_inputs(case: str, data: Scenario, log_likelihood_fn):
@@ -109,14 +111,18 @@ def _case_inputs(case: str, data: Scenario, log_likelihood_fn):
     if case == "marginal_gibbs":
         target = NormalGamma(data.target_mean, 1.0, 2.0, 1.0)
         exact = task_posterior(log_likelihood_fn(data.library, target, data.count))
-        kwargs = dict(library=data.library, count=data.count, target_mean=data.target_mean)
+        kwargs = {"library": data.library, "count": data.count, "target_mean": data.target_mean}
         return task_identity_model, "discrete_hmc_gibbs", kwargs, exact
     visited = data.count >= 1
-    library = NormalGamma(*(np.broadcast_to(x, data.library.theta.shape)[:, visited] for x in data.library))
-    kwargs = dict(
-        library=library, count=data.count[visited], obs_scale=data.obs_scale[visited],
-        sample_mean=data.sample_mean[visited],
+    library = NormalGamma(
+        *(np.broadcast_to(x, data.library.theta.shape)[:, visited] for x in data.library)
     )
+    kwargs = {
+        "library": library,
+        "count": data.count[visited],
+        "obs_scale": data.obs_scale[visited],
+        "sample_mean": data.sample_mean[visited],
+    }
     exact = task_posterior(joint_log_likelihood(**kwargs))
     if case == "joint_nuts":
         return task_identity_joint_enumerated_model, "nuts", kwargs, exact
@@ -167,14 +173,16 @@ def task_identity_conjugacy(
     """
     if case not in CASES:
         raise ValueError(f"case must be one of {CASES}; got {case!r}")
-    sizes = dict(num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains)
+    sizes = {"num_warmup": num_warmup, "num_samples": num_samples, "num_chains": num_chains}
     for name, value in sizes.items():
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer; got {value!r}")
     data = scenario(seed)
     model, sampler, kwargs, exact = _case_inputs(case, data, log_likelihood_fn)
-    kwargs = {k: jnp.asarray(v) if not isinstance(v, NormalGamma) else NormalGamma(*map(jnp.asarray, v))
-              for k, v in kwargs.items()}
+    kwargs = {
+        k: jnp.asarray(v) if not isinstance(v, NormalGamma) else NormalGamma(*map(jnp.asarray, v))
+        for k, v in kwargs.items()
+    }
     samples = sample_task_identity(jax.random.key(seed), model, sampler, **sizes, **kwargs)
 
     draws = xr.Dataset({"p": (_SAMPLE_DIMS + ("task",), _per_draw_probabilities(samples))})
@@ -199,17 +207,32 @@ def task_identity_conjugacy(
         "no_divergences": num_divergent == 0,
     }
     settings = dict(
-        case=case, sampler=sampler, seed=seed, num_tasks=NUM_TASKS, num_pairs=NUM_PAIRS,
-        true_task=TRUE_TASK, counts=COUNTS.tolist(),
-        log_likelihood_fn=getattr(log_likelihood_fn, "__qualname__", repr(log_likelihood_fn)), **sizes,
+        case=case,
+        sampler=sampler,
+        seed=seed,
+        num_tasks=NUM_TASKS,
+        num_pairs=NUM_PAIRS,
+        true_task=TRUE_TASK,
+        counts=COUNTS.tolist(),
+        log_likelihood_fn=getattr(log_likelihood_fn, "__qualname__", repr(log_likelihood_fn)),
+        **sizes,
     )
     t = ("task",)
-    data_vars = dict(
-        exact=(t, exact), estimate=(t, estimate), mcse=(t, mcse), z=(t, z), r_hat=(t, r_hat), ess=(t, ess),
-        num_divergent=((), num_divergent),
-    )
+    data_vars = {
+        "exact": (t, exact),
+        "estimate": (t, estimate),
+        "mcse": (t, mcse),
+        "z": (t, z),
+        "r_hat": (t, r_hat),
+        "ess": (t, ess),
+        "num_divergent": ((), num_divergent),
+    }
     return make_result(
-        f"conjugacy/task_identity/{case}", data_vars, checks, settings, dict(task=np.arange(NUM_TASKS))
+        f"conjugacy/task_identity/{case}",
+        data_vars,
+        checks,
+        settings,
+        {"task": np.arange(NUM_TASKS)},
     )
 
 
