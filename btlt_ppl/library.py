@@ -42,10 +42,11 @@ from btlt_ppl._checks import check_positive
 from btlt_ppl.agents import value_iteration
 from btlt_ppl.envs.grid import EnvParams, EnvState, GridWorld
 from btlt_ppl.envs.suites import TaskSuite
-from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.envs.exact import reward_outcomes
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, merge_stats, posterior
 from btlt_ppl.priors import subjective_prior, task_frequency_log_prior
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "TaskLibrary", "build_library", "sample_pair_rewards"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "TaskLibrary", "build_library", "sample_pair_rewards", "sample_pair_stats"]
 
 FORMAT = "btlt_ppl.TaskLibrary"
 FORMAT_VERSION = 1
@@ -276,10 +277,44 @@ def sample_pair_rewards(key, world: GridWorld, params: EnvParams, samples_per_pa
     return per_state(keys, states, actions)
 
 
+def sample_pair_stats(key, world: GridWorld, params: EnvParams, samples_per_pair: int) -> RewardStats:
+    r"""Statistics of ``samples_per_pair`` rewards of every pair, drawn in ``O(K)`` per pair.
+
+    Exactly the law of :func:`reward_stats` of :func:`sample_pair_rewards`,
+    without drawing the rewards one by one. With the pair's outcomes
+    :math:`k = 1..K` of probability :math:`p_k` and reward
+    :math:`\mathcal N(m_k, \sigma_k^2)` (:func:`~btlt_ppl.envs.exact.reward_outcomes`):
+
+    .. math::
+
+        (c_1..c_K) \sim \mathrm{Multinomial}(m, p), \quad
+        \bar r_k \sim \mathcal N(m_k, \sigma_k^2 / c_k), \quad
+        m_{2,k} \sim \sigma_k^2 \chi^2_{c_k - 1},
+
+    independent given the counts (Cochran's theorem), merged over outcomes
+    by :func:`~btlt_ppl.normal_gamma.merge_stats`. This makes a thoroughly
+    learned library (:math:`m = 10^4` or more) cheap.
+    """
+    out = reward_outcomes(world, params)
+    key_count, key_mean, key_m2 = jax.random.split(key, 3)
+    dtype = out.reward_mean.dtype
+    counts = jax.random.multinomial(key_count, samples_per_pair, out.prob).astype(dtype)
+    safe = jnp.maximum(counts, 1)
+    noise = jax.random.normal(key_mean, counts.shape, dtype)
+    mean = out.reward_mean + out.reward_std * noise / jnp.sqrt(safe)
+    chi2 = jax.random.chisquare(key_m2, jnp.maximum(counts - 1, 1), counts.shape, dtype)
+    m2 = jnp.where(counts >= 2, out.reward_std**2 * chi2, 0.0)
+    mean = jnp.where(counts > 0, mean, 0.0)
+    stats = RewardStats(counts[..., 0], mean[..., 0], m2[..., 0])
+    for k in range(1, counts.shape[-1]):
+        stats = merge_stats(stats, RewardStats(counts[..., k], mean[..., k], m2[..., k]))
+    return stats
+
+
 def build_library(
     tasks,
     world: GridWorld | None = None,
-    samples_per_pair: int = 100,
+    samples_per_pair: int = 10_000,
     prior: NormalGamma | None = None,
     key=None,
     names=None,
@@ -287,9 +322,10 @@ def build_library(
 ) -> TaskLibrary:
     r"""Learn every task thoroughly: sampled posteriors per pair and Q* per task.
 
-    For task :math:`i` and pair :math:`(s, a)`, draw ``samples_per_pair``
-    rewards from the world, form their statistics and the conjugate posterior
-    under ``prior``; then solve the exact model by value iteration for Q*.
+    For task :math:`i` and pair :math:`(s, a)`, draw the statistics of
+    ``samples_per_pair`` rewards from the world (:func:`sample_pair_stats`),
+    and form the conjugate posterior under ``prior``; then solve the exact
+    model by value iteration for Q*.
 
     Parameters
     ----------
@@ -333,10 +369,10 @@ def build_library(
 
     def learn(args):
         key, params = args
-        rewards = sample_pair_rewards(key, world, params, samples_per_pair)
-        return posterior(prior, reward_stats(rewards, axis=-1)), value_iteration(world, params, gamma=gamma)
+        stats = sample_pair_stats(key, world, params, samples_per_pair)
+        return posterior(prior, stats), value_iteration(world, params, gamma=gamma)
 
-    # lax.map, not vmap: one task's [S, A, m] rewards in memory at a time.
+    # lax.map, not vmap: one task's value iteration in memory at a time.
     keys = jax.random.split(key, num_tasks)
     post, q = jax.jit(lambda keys, tasks: jax.lax.map(learn, (keys, tasks)))(
         keys, jax.tree.map(jnp.asarray, tasks)

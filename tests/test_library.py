@@ -8,8 +8,15 @@ import pytest
 from btlt_ppl.envs.exact import reward_moments
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import four_corner_suite
-from btlt_ppl.library import DEFAULT_LIBRARY_PRIOR, FORMAT_VERSION, TaskLibrary, build_library
-from btlt_ppl.normal_gamma import RewardStats, expected_variance, posterior
+from btlt_ppl.library import (
+    DEFAULT_LIBRARY_PRIOR,
+    FORMAT_VERSION,
+    TaskLibrary,
+    build_library,
+    sample_pair_rewards,
+    sample_pair_stats,
+)
+from btlt_ppl.normal_gamma import RewardStats, expected_variance, posterior, reward_stats
 from btlt_ppl.priors import subjective_prior
 
 
@@ -153,3 +160,18 @@ def test_log_prior_follows_the_counts(library):
     )
     np.testing.assert_allclose(np.exp(lib.log_prior()), np.array([4, 1, 2]) / 7, rtol=1e-12)
     assert jnp.isclose(jnp.exp(library.log_prior()).sum(), 1.0)
+
+
+def test_sample_pair_stats_has_the_law_of_statistics_of_sampled_rewards(suite):
+    # Compare the two samplers on 600 replications of every pair: the averages
+    # of the mean and of m2 agree within 5 Monte-Carlo standard errors (a
+    # false-alarm rate ~6e-7 per pair and statistic, ~1e-4 over all 256).
+    world, params = suite.world, suite.task(1)
+    keys = jax.random.split(jax.random.key(4), 600)
+    direct = jax.vmap(lambda k: reward_stats(sample_pair_rewards(k, world, params, 20), axis=-1))(keys)
+    fast = jax.vmap(lambda k: sample_pair_stats(k, world, params, 20))(keys)
+    for field in ("mean", "m2"):
+        a, b = np.asarray(getattr(direct, field)), np.asarray(getattr(fast, field))
+        se = np.sqrt((a.var(0) + b.var(0)) / len(keys)) + 1e-12
+        assert np.all(np.abs(a.mean(0) - b.mean(0)) <= 5 * se + 1e-9)
+    np.testing.assert_array_equal(fast.count, 20)
