@@ -1,0 +1,50 @@
+"""Task libraries shared by the validation suites and the paper figures.
+
+Building a thoroughly learned 14-task library takes seconds; several suites
+need the same ones, so they are built once per process (``functools.cache``)
+from a seed and their sizes, and are therefore identical wherever they are used.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import jax
+
+from btlt_ppl.envs.suites import four_corner_suite, single_goal_suite
+from btlt_ppl.library import TaskLibrary, build_library
+
+__all__ = ["four_corner_library", "single_goal_library"]
+
+#: Library learning keys are derived from the suite seed by folding in this tag.
+_LIBRARY_KEY_TAG = 1
+
+
+@cache
+def four_corner_library(
+    slip: float = 0.01,
+    num_tasks: int = 14,
+    samples_per_pair: int = 10_000,
+    seed: int = 0,
+    width: int = 10,
+    height: int = 10,
+) -> TaskLibrary:
+    """The paper's four-corner suite (seed ``seed``), learned thoroughly."""
+    suite = four_corner_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
+    key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
+    return build_library(suite, samples_per_pair=samples_per_pair, key=key)
+
+
+@cache
+def single_goal_library(
+    slip: float = 0.01,
+    num_tasks: int = 14,
+    samples_per_pair: int = 10_000,
+    seed: int = 0,
+    width: int = 10,
+    height: int = 10,
+) -> TaskLibrary:
+    """The paper's single-goal suite (seed ``seed``), learned thoroughly."""
+    suite = single_goal_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
+    key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
+    return build_library(suite, samples_per_pair=samples_per_pair, key=key)
