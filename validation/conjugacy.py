@@ -55,8 +55,29 @@ from btlt_ppl.normal_gamma import (
 )
 from btlt_ppl.validation._result import make_result
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
+from btlt_ppl.validation.task_identity import task_identity_suite
 
-__all__ = ["DEFAULT_PRIOR", "KS_LEVEL", "QUANTITIES", "SUITES", "normal_gamma_conjugacy", "run_conjugacy"]
+__all__ = [
+    "DEFAULT_PRIOR",
+    "KS_LEVEL",
+    "QUANTITIES",
+    "SIZES",
+    "SUITES",
+    "TITLE",
+    "normal_gamma_conjugacy",
+    "plot",
+    "run",
+    "run_conjugacy",
+]
+
+TITLE = "Conjugacy: closed forms against MCMC (NUTS, DiscreteHMCGibbs)"
+
+#: MCMC sizes per report profile (the suite contract of btlt_ppl.report).
+SIZES = {
+    "tiny": dict(num_warmup=500, num_samples=1000, num_chains=2),
+    "quick": dict(num_warmup=1000, num_samples=1000, num_chains=2),
+    "paper": dict(num_warmup=2000, num_samples=4000, num_chains=4),
+}
 
 #: Prior of the suite. Its mean (5) lies far from every dataset's (about 0 or
 #: 1), so the shrinkage term of beta' is large (about 12 for 50 rewards) and a
@@ -216,7 +237,7 @@ def _normal_gamma_suite(seed: int, **sizes) -> dict[str, xr.Dataset]:
 
 #: Suite name -> ``(seed, **sizes) -> {case: labelled result}``. Every model
 #: checked exact-versus-MCMC registers here (the task-identity model next).
-SUITES = {"normal_gamma": _normal_gamma_suite}
+SUITES = {"normal_gamma": _normal_gamma_suite, "task_identity": task_identity_suite}
 
 
 def run_conjugacy(seed: int = 0, num_warmup: int = 1000, num_samples: int = 1000, num_chains: int = 2) -> xr.DataTree:
@@ -231,3 +252,34 @@ def run_conjugacy(seed: int = 0, num_warmup: int = 1000, num_samples: int = 1000
     return xr.DataTree.from_dict(
         {f"{suite}/{case}": ds for suite, run in SUITES.items() for case, ds in run(seed, **sizes).items()}
     )
+
+
+def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.DataTree:
+    """The conjugacy suite at a report profile's sizes (see :data:`SIZES`)."""
+    if profile not in SIZES:
+        raise ValueError(f"profile must be one of {tuple(SIZES)}; got {profile!r}")
+    return run_conjugacy(seed, **{**SIZES[profile], **overrides})
+
+
+def plot(result: xr.DataTree) -> dict:
+    """z-scores of every exact-versus-MCMC comparison, one bar per quantity and case."""
+    import matplotlib.pyplot as plt
+
+    nodes = [(path, node.to_dataset()) for path, node in result.subtree_with_keys if "z" in node.data_vars]
+    fig, ax = plt.subplots(figsize=(8, 0.35 * sum(ds.z.size for _, ds in nodes) + 1.5))
+    labels, values = [], []
+    for path, ds in nodes:
+        dim = ds.z.dims[0]
+        for name, z in zip(ds[dim].values, ds.z.values):
+            labels.append(f"{path} {name}")
+            values.append(float(z))
+    colors = ["tab:red" if abs(v) > Z_MAX else "tab:blue" for v in values]
+    ax.barh(range(len(values)), values, color=colors)
+    ax.set_yticks(range(len(values)), labels, fontsize=7)
+    for edge in (-Z_MAX, Z_MAX):
+        ax.axvline(edge, color="k", ls="--", lw=0.8)
+    ax.set_xlabel("z = (MCMC estimate - exact) / MCSE")
+    ax.set_title("Closed forms against MCMC (|z| <= 4 passes)")
+    ax.invert_yaxis()
+    fig.tight_layout()
+    return {"z_scores": fig}
