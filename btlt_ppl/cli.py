@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import jax
@@ -53,36 +50,31 @@ def conjugacy(
 
 @app.command()
 def report(
+    profile: str = typer.Option("quick", help="Sizes: quick (default, < 10 min), paper (paper scale), tiny (smoke)."),
     out: Path = typer.Option(Path("report"), help="Report folder to create."),
-    seed: int = typer.Option(0, help="Seeds every suite."),
+    seed: int = typer.Option(0, help="Seeds every suite; the same seed gives identical numbers."),
     force: bool = typer.Option(False, help="Replace an existing report folder."),
+    suite: list[str] = typer.Option(None, help="Run only these suites (repeatable); default all."),
 ) -> None:
-    """Write the validation report (for now the conjugacy suite) into OUT; exit 1 when a check fails.
+    """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
-    The folder is built beside OUT and renamed into place, so OUT is either
-    the old report or the complete new one, never a half-written mix.
+    Exit 1 when a check fails, 2 when the report cannot be written as asked.
+    The folder is built beside OUT and renamed into place: an error or Ctrl-C
+    leaves the previous report (or nothing), never a half-written one.
     """
-    from btlt_ppl.validation._result import format_result, save_result
+    from btlt_ppl.report import ReportError, build_report, summary_table
 
-    if out.exists() and not force:
-        typer.echo(f"{out} exists; pass --force to replace it", err=True)
-        raise typer.Exit(2)
-    result = _conjugacy_result(seed)
-    table = format_result(result)
-    typer.echo(table)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    build = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    build.chmod(0o755)  # mkdtemp makes it private; a report is meant to be read
-    save_result(result, build / "conjugacy.nc")
-    (build / "index.md").write_text(
-        f"# btlt_ppl validation report\n\nseed {seed}\n\n## Conjugacy (exact vs NUTS)\n\n```\n{table}\n```\n"
-    )
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-        os.replace(out, old / out.name)
-        os.replace(build, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(build, out)
-    typer.echo(f"report written to {out}")
-    _exit_on_failure(result)
+    try:
+        outcomes = build_report(out, profile=profile, seed=seed, force=force, suites=suite or None)
+    except ReportError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted: no report written", err=True)
+        raise typer.Exit(130) from None
+    typer.echo(summary_table(outcomes))
+    typer.echo(f"report written to {out / 'index.html'}")
+    failed = [o.name for o in outcomes if not o.passed]
+    if failed:
+        typer.echo(f"FAILED suites: {', '.join(failed)}", err=True)
+        raise typer.Exit(1)

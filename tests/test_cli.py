@@ -1,4 +1,4 @@
-"""The ``btlt`` command line: the conjugacy table, the interim report and their exit codes."""
+"""The ``btlt`` command line: the conjugacy table and its exit codes (the report: test_report.py)."""
 
 import numpy as np
 import pytest
@@ -30,23 +30,3 @@ def test_conjugacy_exits_non_zero_when_a_check_fails(failing_suite):
     result = runner.invoke(cli.app, ["conjugacy"])
     assert result.exit_code == 1
     assert "z_below_4" in result.output
-
-
-def test_report_writes_a_folder_and_refuses_to_overwrite_it(tmp_path, failing_suite):
-    out = tmp_path / "report"
-    first = runner.invoke(cli.app, ["report", "--out", str(out)])
-    # The report is written even when a check fails, and the failure sets the exit code.
-    assert first.exit_code == 1
-    assert sorted(p.name for p in out.iterdir()) == ["conjugacy.nc", "index.md"]
-    assert "[ ] z_below_4" in (out / "index.md").read_text()
-
-    (out / "index.md").write_text("old")
-    refused = runner.invoke(cli.app, ["report", "--out", str(out)])
-    assert refused.exit_code == 2 and "--force" in refused.output
-    assert (out / "index.md").read_text() == "old"
-
-    forced = runner.invoke(cli.app, ["report", "--out", str(out), "--force"])
-    assert forced.exit_code == 1
-    assert (out / "index.md").read_text() != "old"
-    # Nothing but the report is left beside it.
-    assert [p.name for p in tmp_path.iterdir()] == ["report"]

@@ -1,0 +1,291 @@
+"""The statistical validation report: every suite, one self-contained HTML page.
+
+:func:`build_report` runs each suite of :data:`SUITES` at a profile's sizes,
+saves its labelled result as netCDF and its figures as PNG, and writes
+``index.html`` (summary table of every check, figures inline, settings,
+versions, seeds, wall times) and ``summary.json``. The folder is assembled in
+a temporary directory beside the destination and renamed into place at the
+end, so the destination holds either the previous report or the complete new
+one: an error or Ctrl-C leaves no partial report.
+
+Every suite module follows one contract: ``SIZES`` (per profile), ``TITLE``,
+``run(profile, seed, progress) -> Dataset | DataTree`` with named checks
+(:mod:`btlt_ppl.validation._result`), ``plot(result) -> {name: Figure}``
+drawing only from the result, and optionally ``describe(result) -> str``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["PROFILES", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
+
+PROFILES = ("tiny", "quick", "paper")
+
+#: Suite name -> module, in report order.
+SUITES = {
+    "conjugacy": "btlt_ppl.validation.conjugacy",
+    "sbc": "btlt_ppl.validation.sbc",
+    "slip": "btlt_ppl.validation.slip",
+    "thresholds": "btlt_ppl.validation.thresholds",
+    "calibration": "btlt_ppl.validation.calibration",
+}
+
+
+class ReportError(ValueError):
+    """A report that cannot be written as asked (bad profile, folder exists, unwritable)."""
+
+
+@dataclass
+class SuiteOutcome:
+    """What one suite produced."""
+
+    name: str
+    title: str
+    checks: dict[str, bool]
+    wall_seconds: float
+    figures: list[str] = field(default_factory=list)
+    description: str = ""
+    table: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return all(self.checks.values())
+
+
+def _checks(result) -> dict[str, bool]:
+    from btlt_ppl.validation._result import _results
+
+    out = {}
+    for path, ds in _results(result):
+        prefix = "" if path in ("", ".", "/") else path.strip("/") + "/"
+        for name, ok in zip(ds["check"].values, ds["check_passed"].values):
+            out[f"{prefix}{name}"] = bool(ok)
+    return out
+
+
+def _check_destination(out: Path, force: bool) -> None:
+    if out.exists() and not force:
+        raise ReportError(f"{out} exists; pass --force to replace it")
+    if out.exists() and not out.is_dir():
+        raise ReportError(f"{out} exists and is not a folder")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ReportError(f"cannot create {parent}: {err}") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ReportError(f"cannot write into {parent}")
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("btlt-ppl", "jax", "numpyro", "arviz", "xarray", "numpy", "scipy", "gymnasium"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _run_suite(name: str, module_name: str, profile: str, seed: int, build: Path, progress: bool) -> SuiteOutcome:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from btlt_ppl.validation._result import format_result, load_result, save_result
+
+    module = importlib.import_module(module_name)
+    start = time.perf_counter()
+    result = module.run(profile, seed=seed, progress=progress)
+    wall = time.perf_counter() - start
+    path = save_result(result, build / f"{name}.nc")
+    saved = load_result(path)
+    figures = []
+    for fig_name, fig in module.plot(saved).items():
+        png = build / "figures" / f"{name}_{fig_name}.png"
+        png.parent.mkdir(exist_ok=True)
+        fig.savefig(png, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        figures.append(str(png.relative_to(build)))
+    describe = getattr(module, "describe", None)
+    return SuiteOutcome(
+        name=name,
+        title=getattr(module, "TITLE", name),
+        checks=_checks(result),
+        wall_seconds=wall,
+        figures=figures,
+        description=describe(saved) if describe else "",
+        table=format_result(saved),
+    )
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}
+.pass{color:#176f2c;font-weight:600}.fail{color:#b00020;font-weight:600}
+pre{background:#f6f8fa;padding:1em;overflow-x:auto;font-size:12px}img{max-width:100%;border:1px solid #eee}
+section{margin-top:2.5em;border-top:2px solid #ddd}
+"""
+
+
+def _badge(ok: bool) -> str:
+    return '<span class="pass">pass</span>' if ok else '<span class="fail">FAIL</span>'
+
+
+def _html(outcomes: list[SuiteOutcome], profile: str, seed: int, versions: dict, build: Path, total: float) -> str:
+    esc = html.escape
+    passed = all(o.passed for o in outcomes)
+    rows = []
+    for o in outcomes:
+        for check, ok in o.checks.items():
+            rows.append(f"<tr><td>{esc(o.name)}</td><td>{esc(check)}</td><td>{_badge(ok)}</td></tr>")
+    timing = "".join(
+        f"<tr><td><a href='#{esc(o.name)}'>{esc(o.title)}</a></td><td>{_badge(o.passed)}</td>"
+        f"<td>{sum(o.checks.values())}/{len(o.checks)}</td><td>{o.wall_seconds:.1f} s</td></tr>"
+        for o in outcomes
+    )
+    sections = []
+    for o in outcomes:
+        images = "".join(
+            f"<figure><img alt='{esc(f)}' src='data:image/png;base64,"
+            f"{base64.b64encode((build / f).read_bytes()).decode()}'><figcaption>{esc(f)}</figcaption></figure>"
+            for f in o.figures
+        )
+        sections.append(
+            f"<section id='{esc(o.name)}'><h2>{esc(o.title)} {_badge(o.passed)}</h2>"
+            f"<p>Wall time {o.wall_seconds:.1f} s. Result: <code>{esc(o.name)}.nc</code>.</p>"
+            f"<div class='description'>{o.description}</div>{images}"
+            f"<details><summary>Numbers and checks</summary><pre>{esc(o.table)}</pre></details></section>"
+        )
+    version_rows = "".join(f"<tr><td>{esc(k)}</td><td>{esc(v)}</td></tr>" for k, v in versions.items())
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>btlt_ppl validation report</title><style>{_CSS}</style></head>
+<body><h1>btlt_ppl validation report {_badge(passed)}</h1>
+<p>Profile <b>{esc(profile)}</b>, seed <b>{seed}</b>, total wall time {total:.1f} s.
+Every suite's labelled result is saved beside this page as netCDF; <code>summary.json</code> lists every check.</p>
+<h2>Suites</h2><table><tr><th>suite</th><th>status</th><th>checks passed</th><th>wall time</th></tr>{timing}</table>
+<h2>Every check</h2><table><tr><th>suite</th><th>check</th><th>result</th></tr>{"".join(rows)}</table>
+{"".join(sections)}
+<section><h2>Settings and versions</h2><table>{version_rows}</table></section>
+</body></html>
+"""
+
+
+def build_report(
+    out,
+    profile: str = "quick",
+    seed: int = 0,
+    force: bool = False,
+    suites=None,
+    progress: bool = True,
+) -> list[SuiteOutcome]:
+    """Run the suites and write the report folder ``out`` atomically.
+
+    Parameters
+    ----------
+    out : path
+        The report folder (``index.html``, ``summary.json``, ``<suite>.nc``,
+        ``figures/``).
+    profile : {"tiny", "quick", "paper"}
+        Sizes: ``tiny`` for smoke tests, ``quick`` (default, within 10 minutes
+        on 2 cores), ``paper`` (paper-scale).
+    seed : int
+        Seeds every suite; the same seed gives identical numbers.
+    force : bool
+        Replace an existing ``out``.
+    suites : sequence of str, optional
+        A subset of :data:`SUITES` (default all).
+
+    Returns
+    -------
+    list of SuiteOutcome
+
+    Raises
+    ------
+    ReportError
+        For an unknown profile or suite, an existing ``out`` without
+        ``force``, or an unwritable destination; nothing is written then.
+    """
+    if profile not in PROFILES:
+        raise ReportError(f"profile must be one of {PROFILES}; got {profile!r}")
+    names = list(SUITES) if suites is None else list(suites)
+    unknown = [n for n in names if n not in SUITES]
+    if unknown:
+        raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
+    out = Path(out)
+    _check_destination(out, force)
+    build = Path(tempfile.mkdtemp(prefix=f".{out.name}.building.", dir=out.resolve().parent))
+    try:
+        start = time.perf_counter()
+        outcomes = []
+        for name in names:
+            if progress:
+                print(f"[btlt report] {name} ...", flush=True)
+            outcomes.append(_run_suite(name, SUITES[name], profile, int(seed), build, progress))
+            if progress:
+                o = outcomes[-1]
+                print(f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s", flush=True)
+        total = time.perf_counter() - start
+        versions = _versions()
+        summary = {
+            "profile": profile,
+            "seed": int(seed),
+            "passed": all(o.passed for o in outcomes),
+            "total_wall_seconds": total,
+            "versions": versions,
+            "suites": {
+                o.name: {
+                    "title": o.title,
+                    "passed": o.passed,
+                    "wall_seconds": o.wall_seconds,
+                    "checks": o.checks,
+                    "figures": o.figures,
+                }
+                for o in outcomes
+            },
+        }
+        (build / "summary.json").write_text(json.dumps(summary, indent=2))
+        (build / "index.html").write_text(_html(outcomes, profile, int(seed), versions, build, total))
+        build.chmod(0o755)
+        _replace_dir(build, out)
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)
+        raise
+    return outcomes
+
+
+def _replace_dir(build: Path, out: Path) -> None:
+    """Move ``build`` to ``out``; an existing ``out`` is swapped out first and removed after."""
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.resolve().parent))
+        os.replace(out, old / out.name)
+        os.replace(build, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(build, out)
+
+
+def summary_table(outcomes: list[SuiteOutcome]) -> str:
+    """A Markdown table of the suites (for the terminal and the README)."""
+    lines = ["| suite | checks passed | status | wall time |", "|---|---|---|---|"]
+    for o in outcomes:
+        status = "pass" if o.passed else "FAIL: " + ", ".join(k for k, v in o.checks.items() if not v)
+        lines.append(f"| {o.title} | {sum(o.checks.values())}/{len(o.checks)} | {status} | {o.wall_seconds:.1f} s |")
+    return "\n".join(lines)
+
