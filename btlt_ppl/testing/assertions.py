@@ -1,0 +1,653 @@
+r"""Calibration assertions for users' own regression tests, in the style of :mod:`numpy.testing`.
+
+Each assertion is a statistical test with a declared false-alarm rate
+``alpha``: on a correct (calibrated) input it fails with probability at most
+``alpha`` (up to the asymptotic approximation named in its docstring), and a
+fixed seed makes a test that passed once pass always. Each has a companion
+``*_test`` function returning the test's numbers as a NamedTuple, for reports
+and for checking the false-alarm rate over many replications.
+
+========================  =====================================  ============================
+assertion                 null hypothesis                        test
+========================  =====================================  ============================
+:func:`assert_matches_mcmc`  MCMC means equal the exact values  z with ArviZ MCSE, Bonferroni
+:func:`assert_sbc_uniform`   SBC ranks are uniform              chi-square on bins, Bonferroni
+:func:`assert_coverage`      intervals cover at rate ``level``  exact two-sided binomial
+========================  =====================================  ============================
+
+A failure raises :class:`AssertionError` whose message says what was expected,
+what was seen, and by how much.
+
+References
+----------
+S. Talts, M. Betancourt, D. Simpson, A. Vehtari and A. Gelman, "Validating
+Bayesian Inference Algorithms with Simulation-Based Calibration", 2018.
+A. Vehtari, A. Gelman, D. Simpson, B. Carpenter and P.-C. Bürkner,
+"Rank-normalization, folding, and localization: an improved R-hat", 2021
+(the MCSE that :func:`arviz.mcse` computes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import arviz as az
+import numpy as np
+import xarray as xr
+from scipy import stats
+
+__all__ = [
+    "DEFAULT_ALPHA",
+    "CoverageTest",
+    "McmcTest",
+    "SbcTest",
+    "assert_coverage",
+    "assert_matches_mcmc",
+    "assert_sbc_uniform",
+    "coverage_test",
+    "mcmc_z_test",
+    "sbc_uniformity_test",
+]
+
+#: Default false-alarm rate of every assertion: one failure in a thousand fresh seeds.
+DEFAULT_ALPHA = 1e-3
+
+#: ArviZ's MCSE needs a few draws per chain to estimate autocorrelation.
+_MIN_DRAWS = 4
+
+
+def _check_alpha(alpha) -> float:
+    if (
+        isinstance(alpha, bool)
+        or not isinstance(alpha, (int, float, np.floating))
+        or not 0 < alpha < 1
+    ):
+        raise ValueError(f"alpha must be a false-alarm rate in (0, 1); got {alpha!r}")
+    return float(alpha)
+
+
+def _label(name: str, index: tuple[int, ...]) -> str:
+    return name + (str(list(index)) if index else "")
+
+
+def _fail(header: str, lines: list[str], err_msg: str) -> None:
+    message = "\n".join([header, *lines] + ([err_msg] if err_msg else []))
+    raise AssertionError(message)
+
+
+# --------------------------------------------------------------------------- exact vs MCMC
+
+
+class McmcTest(NamedTuple):
+    r"""Result of :func:`mcmc_z_test`; arrays are flat over every compared quantity.
+
+    Parameters
+    ----------
+    names : tuple of str
+        ``"var"`` or ``"var[i, j]"`` per quantity.
+    exact, estimate, mcse, ess : array
+        The exact value, the MCMC mean, its Monte-Carlo standard error and the
+        effective sample size of the mean (both from ArviZ).
+    z : array
+        :math:`(\hat q - q) / \mathrm{MCSE}`.
+    threshold : float
+        :math:`z^* = \Phi^{-1}(1 - \alpha / (2m))` for :math:`m` quantities.
+    alpha : float
+        The family-wise false-alarm rate.
+    passed : bool
+        Every :math:`|z| \le z^*`.
+    """
+
+    names: tuple[str, ...]
+    exact: np.ndarray
+    estimate: np.ndarray
+    mcse: np.ndarray
+    ess: np.ndarray
+    z: np.ndarray
+    threshold: float
+    alpha: float
+    passed: bool
+
+
+def _sample_arrays(samples, sample_dims: tuple[str, str]) -> dict[str, np.ndarray]:
+    """``{name: array [chain, draw, *shape]}`` from an array, a mapping, a Dataset or a DataTree."""
+    if isinstance(samples, xr.DataTree):
+        if "posterior" not in samples.children:
+            raise ValueError("samples is a DataTree without a 'posterior' group")
+        samples = samples["posterior"].to_dataset()
+    if isinstance(samples, xr.Dataset):
+        missing = [d for d in sample_dims if d not in samples.dims]
+        if missing:
+            raise ValueError(
+                f"samples lacks the sample dims {missing}; it has {tuple(samples.dims)}"
+            )
+        return {str(k): v.transpose(*sample_dims, ...).values for k, v in samples.data_vars.items()}
+    if isinstance(samples, Mapping):
+        return {str(k): np.asarray(v) for k, v in samples.items()}
+    return {"x": np.asarray(samples)}
+
+
+def _exact_arrays(exact, names) -> dict[str, np.ndarray]:
+    if isinstance(exact, xr.Dataset):
+        exact = {k: v.values for k, v in exact.data_vars.items()}
+    if isinstance(exact, Mapping):
+        unknown = sorted(set(map(str, exact)) - set(names))
+        if unknown:
+            raise ValueError(
+                f"exact names {unknown} are not in samples; samples has {sorted(names)}"
+            )
+        return {str(k): np.asarray(v, dtype=float) for k, v in exact.items()}
+    if names != ["x"]:
+        raise TypeError(
+            "exact must be a mapping of variable names when samples holds several variables"
+        )
+    return {"x": np.asarray(exact, dtype=float)}
+
+
+def mcmc_z_test(
+    exact, samples, *, alpha: float = DEFAULT_ALPHA, sample_dims=("chain", "draw")
+) -> McmcTest:
+    r"""z-test of MCMC means against exact values, with the MCSE from ArviZ.
+
+    For each compared scalar quantity :math:`q` with exact value :math:`q_0`,
+
+    .. math::
+
+        z = \frac{\hat q - q_0}{\mathrm{MCSE}(\hat q)}, \qquad
+        \text{pass iff } |z| \le \Phi^{-1}\!\left(1 - \frac{\alpha}{2m}\right)
+
+    with :math:`\hat q` the mean of the draws, the MCSE of
+    ``arviz.mcse(method="mean")`` (autocorrelation-aware) and :math:`m` the
+    number of quantities (Bonferroni: the family-wise false-alarm rate is at
+    most :math:`\alpha`). The rate is asymptotic: it holds when the MCMC central
+    limit theorem does, i.e. for chains long enough that the MCSE is itself
+    well estimated (an ESS of a few hundred).
+
+    Parameters
+    ----------
+    exact : float, array or mapping
+        Exact values. With array ``samples``, a scalar or an array that
+        broadcasts to the sample shape ``samples.shape[2:]``; with a mapping
+        or Dataset of samples, a mapping ``{name: value}`` naming the
+        variables to compare (the others are ignored).
+    samples : array, mapping, xarray.Dataset or xarray.DataTree
+        Draws of shape ``[chain, draw, *shape]``: an array, ``{name: array}``
+        (e.g. ``MCMC.get_samples(group_by_chain=True)``), a Dataset with the
+        ``sample_dims``, or a DataTree whose ``posterior`` group is one
+        (``arviz.from_numpyro``).
+    alpha : float
+        The family-wise false-alarm rate, in (0, 1).
+    sample_dims : pair of str
+        The chain and draw dimension names of a Dataset.
+
+    Returns
+    -------
+    McmcTest
+
+    Raises
+    ------
+    ValueError
+        For ``alpha`` outside (0, 1), fewer than 4 draws, non-finite draws or
+        exact values, a shape that does not broadcast, or a quantity whose
+        draws are constant (MCSE 0).
+    """
+    alpha = _check_alpha(alpha)
+    arrays = _sample_arrays(samples, tuple(sample_dims))
+    exact_arrays = _exact_arrays(exact, list(arrays))
+    names, rows = [], []
+    for name, value in exact_arrays.items():
+        draws = arrays[name]
+        if draws.ndim < 2 or draws.shape[1] < _MIN_DRAWS:
+            raise ValueError(
+                f"samples[{name!r}] must have shape [chain, draw, ...] with at least {_MIN_DRAWS} draws; "
+                f"got shape {draws.shape}"
+            )
+        if not np.all(np.isfinite(draws)) or not np.all(np.isfinite(value)):
+            raise ValueError(f"samples[{name!r}] and exact[{name!r}] must be finite")
+        try:
+            value = np.broadcast_to(value, draws.shape[2:])
+        except ValueError:
+            raise ValueError(
+                f"exact[{name!r}] of shape {value.shape} does not broadcast to the sample shape "
+                f"{draws.shape[2:]}"
+            ) from None
+        mcse = np.asarray(az.mcse(draws, method="mean"), dtype=float).reshape(value.shape)
+        ess = np.asarray(az.ess(draws, method="mean"), dtype=float).reshape(value.shape)
+        estimate = draws.mean(axis=(0, 1))
+        for index in np.ndindex(value.shape):
+            label = _label(name, index)
+            if not mcse[index] > 0:
+                raise ValueError(
+                    f"samples of {label} are constant: the MCSE is 0 and no z-test exists"
+                )
+            names.append(label)
+            rows.append((value[index], estimate[index], mcse[index], ess[index]))
+    exact_v, estimate_v, mcse_v, ess_v = (np.array(col, dtype=float) for col in zip(*rows))
+    z = (estimate_v - exact_v) / mcse_v
+    threshold = float(stats.norm.isf(alpha / (2 * len(names))))
+    return McmcTest(
+        tuple(names),
+        exact_v,
+        estimate_v,
+        mcse_v,
+        ess_v,
+        z,
+        threshold,
+        alpha,
+        bool(np.all(np.abs(z) <= threshold)),
+    )
+
+
+def assert_matches_mcmc(
+    exact,
+    samples,
+    *,
+    alpha: float = DEFAULT_ALPHA,
+    sample_dims=("chain", "draw"),
+    err_msg: str = "",
+) -> McmcTest:
+    r"""Assert that MCMC means agree with exact values within their Monte-Carlo error.
+
+    The test of :func:`mcmc_z_test` (see there for the arguments and the
+    formula): fails with probability at most ``alpha`` when the sampler is
+    correct. ``err_msg`` is appended to the failure message.
+
+    Returns
+    -------
+    McmcTest
+        When the assertion holds.
+
+    Raises
+    ------
+    AssertionError
+        Listing, for every quantity with :math:`|z| > z^*`, the exact value,
+        the MCMC estimate, the difference, and the difference in MCSE units.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> draws = np.random.default_rng(0).normal(1.0, 2.0, size=(2, 1000))
+    >>> assert_matches_mcmc(1.0, draws).passed
+    True
+    """
+    result = mcmc_z_test(exact, samples, alpha=alpha, sample_dims=sample_dims)
+    if not result.passed:
+        bad = np.flatnonzero(np.abs(result.z) > result.threshold)
+        lines = [
+            f"  {result.names[i]}: expected {result.exact[i]:.6g}, MCMC mean {result.estimate[i]:.6g}, "
+            f"off by {result.estimate[i] - result.exact[i]:+.3g} = {result.z[i]:+.2f} MCSE "
+            f"(MCSE {result.mcse[i]:.3g}, ESS {result.ess[i]:.0f})"
+            for i in bad
+        ]
+        _fail(
+            f"MCMC means do not match the exact values: {bad.size} of {len(result.names)} quantities "
+            f"have |z| > {result.threshold:.2f} (family-wise false-alarm rate {result.alpha:g}, Bonferroni)",
+            lines,
+            err_msg,
+        )
+    return result
+
+
+# --------------------------------------------------------------------------- SBC ranks
+
+
+class SbcTest(NamedTuple):
+    r"""Result of :func:`sbc_uniformity_test`; arrays are over the flat parameters.
+
+    Parameters
+    ----------
+    names : tuple of str
+        ``"x"``, ``"x[i]"`` or the mapping's keys, per parameter.
+    counts : array
+        ``[num_params, num_bins]`` rank counts per bin.
+    expected : array
+        ``[num_bins]`` expected counts under uniform ranks.
+    statistic, pvalue : array
+        Pearson's :math:`X^2` and its :math:`\chi^2_{B-1}` p-value per parameter.
+    level : float
+        Per-parameter level :math:`\alpha / m`.
+    alpha : float
+        The family-wise false-alarm rate.
+    passed : bool
+        Every p-value :math:`\ge \alpha / m`.
+    """
+
+    names: tuple[str, ...]
+    counts: np.ndarray
+    expected: np.ndarray
+    statistic: np.ndarray
+    pvalue: np.ndarray
+    level: float
+    alpha: float
+    passed: bool
+
+
+def _check_int(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    return int(value)
+
+
+def _rank_arrays(ranks) -> tuple[list[str], np.ndarray]:
+    """Names and a ``[num_sims, num_params]`` integer array from an array or a mapping."""
+    if isinstance(ranks, Mapping):
+        columns = {str(k): np.asarray(v) for k, v in ranks.items()}
+        shapes = {np.shape(v)[0] if np.ndim(v) else None for v in columns.values()}
+        if len(shapes) != 1 or None in shapes:
+            raise ValueError("ranks must map names to arrays of one common leading length num_sims")
+        names, blocks = [], []
+        for name, value in columns.items():
+            flat = value.reshape(value.shape[0], -1)
+            names += (
+                [name]
+                if value.ndim == 1
+                else [_label(name, i) for i in np.ndindex(value.shape[1:])]
+            )
+            blocks.append(flat)
+        return names, np.concatenate(blocks, axis=1)
+    ranks = np.asarray(ranks)
+    if ranks.ndim == 0:
+        raise ValueError("ranks must have shape [num_sims, ...]; got a scalar")
+    names = ["x"] if ranks.ndim == 1 else [_label("x", i) for i in np.ndindex(ranks.shape[1:])]
+    return names, ranks.reshape(ranks.shape[0], -1)
+
+
+def sbc_uniformity_test(
+    ranks, num_draws: int, *, num_bins: int | None = None, alpha: float = DEFAULT_ALPHA
+) -> SbcTest:
+    r"""Chi-square test that simulation-based calibration ranks are uniform (Talts et al. 2018).
+
+    With :math:`L` = ``num_draws`` posterior draws per simulation, a calibrated
+    posterior makes the rank :math:`r \in \{0, \dots, L\}` of the true value
+    uniform. Rank values are grouped into :math:`B` contiguous bins, bin
+    :math:`b` holding the :math:`L_b` values with :math:`\lfloor rB/(L+1)
+    \rfloor = b`, so that its probability :math:`L_b/(L+1)` is exact even when
+    :math:`B` does not divide :math:`L + 1`. Per parameter, with :math:`N`
+    simulations and counts :math:`c_b`,
+
+    .. math::
+
+        X^2 = \sum_b \frac{(c_b - N p_b)^2}{N p_b} \sim \chi^2_{B-1},
+        \qquad p_b = \frac{L_b}{L + 1},
+
+    and the parameter fails when its p-value is below :math:`\alpha/m` for
+    :math:`m` parameters (Bonferroni). The :math:`\chi^2` law is asymptotic;
+    the default :math:`B` keeps about 10 expected counts per bin, where its
+    false-alarm rate is within a few tenths of a percent of the declared one.
+
+    Parameters
+    ----------
+    ranks : array of int or mapping
+        ``[num_sims, *param_shape]`` ranks in ``[0, num_draws]``, or a mapping
+        ``{name: [num_sims, ...]}``.
+    num_draws : int
+        :math:`L \ge 1`, the posterior draws per simulation.
+    num_bins : int, optional
+        :math:`B \in [2, L + 1]`; default :math:`\min(L + 1, \max(2, \lfloor N/10 \rfloor))`.
+    alpha : float
+        The family-wise false-alarm rate, in (0, 1).
+
+    Returns
+    -------
+    SbcTest
+
+    Raises
+    ------
+    ValueError
+        For ranks that are not integers in ``[0, num_draws]``, fewer than 2
+        simulations, a bad ``num_draws``, ``num_bins`` or ``alpha``.
+    """
+    alpha = _check_alpha(alpha)
+    num_draws = _check_int("num_draws", num_draws, 1)
+    names, flat = _rank_arrays(ranks)
+    num_sims = flat.shape[0]
+    if num_sims < 2:
+        raise ValueError(f"ranks must hold at least 2 simulations; got {num_sims}")
+    if not (np.issubdtype(flat.dtype, np.integer) or np.all(flat == np.round(flat))):
+        raise ValueError("ranks must be integers (counts of posterior draws below the truth)")
+    if flat.min() < 0 or flat.max() > num_draws:
+        raise ValueError(
+            f"ranks must lie in [0, num_draws={num_draws}]; got values in [{flat.min()}, {flat.max()}]"
+        )
+    if num_bins is None:
+        num_bins = min(num_draws + 1, max(2, num_sims // 10))
+    num_bins = _check_int("num_bins", num_bins, 2)
+    if num_bins > num_draws + 1:
+        raise ValueError(
+            f"num_bins must lie in [2, num_draws + 1 = {num_draws + 1}]; got {num_bins}"
+        )
+    bin_of_value = np.arange(num_draws + 1) * num_bins // (num_draws + 1)
+    probs = np.bincount(bin_of_value, minlength=num_bins) / (num_draws + 1)
+    bins = bin_of_value[flat.astype(np.int64)]
+    counts = np.stack([np.bincount(bins[:, j], minlength=num_bins) for j in range(flat.shape[1])])
+    expected = num_sims * probs
+    statistic = np.sum((counts - expected) ** 2 / expected, axis=1)
+    pvalue = stats.chi2.sf(statistic, num_bins - 1)
+    level = alpha / len(names)
+    return SbcTest(
+        tuple(names),
+        counts,
+        expected,
+        statistic,
+        pvalue,
+        level,
+        alpha,
+        bool(np.all(pvalue >= level)),
+    )
+
+
+def assert_sbc_uniform(
+    ranks,
+    num_draws: int,
+    *,
+    num_bins: int | None = None,
+    alpha: float = DEFAULT_ALPHA,
+    err_msg: str = "",
+) -> SbcTest:
+    r"""Assert that SBC ranks are uniform: the posterior is calibrated.
+
+    The chi-square test of :func:`sbc_uniformity_test` (see there for the
+    arguments and the formula), failing with probability about ``alpha`` on a
+    calibrated posterior.
+
+    Returns
+    -------
+    SbcTest
+        When the assertion holds.
+
+    Raises
+    ------
+    AssertionError
+        Listing, for every failing parameter, :math:`X^2` against its degrees
+        of freedom, the p-value against the level, and the bin most over- and
+        most under-filled (expected versus seen counts).
+    """
+    result = sbc_uniformity_test(ranks, num_draws, num_bins=num_bins, alpha=alpha)
+    if not result.passed:
+        bad = np.flatnonzero(result.pvalue < result.level)
+        num_bins = result.expected.size
+        edges = np.searchsorted(
+            np.arange(num_draws + 1) * num_bins // (num_draws + 1), np.arange(num_bins + 1)
+        )
+        lines = []
+        for j in bad:
+            excess = result.counts[j] - result.expected
+            hi, lo = int(np.argmax(excess)), int(np.argmin(excess))
+            lines.append(
+                f"  {result.names[j]}: X^2 = {result.statistic[j]:.1f} on {num_bins - 1} dof "
+                f"(p = {result.pvalue[j]:.2g} < {result.level:.2g}); ranks [{edges[hi]}, {edges[hi + 1] - 1}]: "
+                f"expected {result.expected[hi]:.1f}, seen {result.counts[j, hi]} ({excess[hi]:+.1f}); "
+                f"ranks [{edges[lo]}, {edges[lo + 1] - 1}]: expected {result.expected[lo]:.1f}, "
+                f"seen {result.counts[j, lo]} ({excess[lo]:+.1f})"
+            )
+        _fail(
+            f"SBC ranks are not uniform for {bad.size} of {len(result.names)} parameters "
+            f"(family-wise false-alarm rate {result.alpha:g}, Bonferroni)",
+            lines,
+            err_msg,
+        )
+    return result
+
+
+# --------------------------------------------------------------------------- interval coverage
+
+
+class CoverageTest(NamedTuple):
+    r"""Result of :func:`coverage_test`.
+
+    Parameters
+    ----------
+    num_covered, num_total : int
+        :math:`k` intervals that hold their truth, of :math:`n`.
+    level : float
+        The nominal coverage :math:`\gamma`.
+    pvalue : float
+        Two-sided exact binomial p-value of :math:`k` under :math:`\mathrm{Bin}(n, \gamma)`.
+    accept_low, accept_high : int
+        The acceptance region :math:`[k_-, k_+]`: the counts with p-value :math:`\ge \alpha`.
+    false_alarm_rate : float
+        The exact size :math:`P(k \notin [k_-, k_+])`, at most ``alpha``
+        (the binomial's discreteness makes it smaller).
+    alpha : float
+        The declared false-alarm rate.
+    passed : bool
+        :math:`k_- \le k \le k_+`.
+    """
+
+    num_covered: int
+    num_total: int
+    level: float
+    pvalue: float
+    accept_low: int
+    accept_high: int
+    false_alarm_rate: float
+    alpha: float
+    passed: bool
+
+
+def _binomial_pvalues(num_total: int, level: float) -> np.ndarray:
+    r"""Two-sided exact p-values of every count :math:`0..n`: the mass of counts no likelier than it.
+
+    This is the "minlike" rule of :func:`scipy.stats.binomtest`, for all counts
+    at once; the relative tolerance ``1 + 1e-7`` is scipy's, which keeps
+    counts of equal probability (up to rounding) on the same side.
+    """
+    pmf = stats.binom.pmf(np.arange(num_total + 1), num_total, level)
+    order = np.argsort(pmf)
+    cumulative = np.cumsum(pmf[order])
+    # For each count, the mass of all counts with pmf <= its pmf (ties included).
+    below = np.searchsorted(pmf[order], pmf * (1 + 1e-7), side="right")
+    return np.minimum(1.0, cumulative[below - 1])
+
+
+def coverage_test(intervals, truths, level: float, *, alpha: float = DEFAULT_ALPHA) -> CoverageTest:
+    r"""Exact two-sided binomial test that intervals cover their truths at the rate ``level``.
+
+    Calibrated :math:`\gamma`-intervals of independent cases each hold their
+    true value with probability :math:`\gamma`, so the number covered is
+    :math:`k \sim \mathrm{Bin}(n, \gamma)`. The acceptance region is the set
+    of counts whose two-sided p-value (the probability of a count no likelier
+    than it, as in :func:`scipy.stats.binomtest`) is at least :math:`\alpha`;
+    it is an interval :math:`[k_-, k_+]` and its exact size, reported as
+    ``false_alarm_rate``, is at most :math:`\alpha`. Under- and over-coverage
+    both fail.
+
+    Parameters
+    ----------
+    intervals : array
+        ``[..., 2]`` lower and upper bounds (closed intervals).
+    truths : array
+        ``[...]`` true values; cases are every entry.
+    level : float
+        The nominal coverage :math:`\gamma \in (0, 1)`.
+    alpha : float
+        The false-alarm rate, in (0, 1).
+
+    Returns
+    -------
+    CoverageTest
+
+    Raises
+    ------
+    ValueError
+        For shapes that disagree, no cases, non-finite or reversed bounds, NaN
+        truths, or ``level`` or ``alpha`` outside (0, 1).
+    """
+    alpha = _check_alpha(alpha)
+    if (
+        isinstance(level, bool)
+        or not isinstance(level, (int, float, np.floating))
+        or not 0 < level < 1
+    ):
+        raise ValueError(f"level must be a coverage probability in (0, 1); got {level!r}")
+    intervals, truths = np.asarray(intervals, dtype=float), np.asarray(truths, dtype=float)
+    if intervals.shape != truths.shape + (2,):
+        raise ValueError(
+            f"intervals must have shape truths.shape + (2,) = {truths.shape + (2,)}; got {intervals.shape}"
+        )
+    if truths.size == 0:
+        raise ValueError("truths must hold at least one case")
+    lower, upper = intervals[..., 0], intervals[..., 1]
+    if np.isnan(intervals).any() or np.isnan(truths).any():
+        raise ValueError("intervals and truths must not hold NaN")
+    if np.any(lower > upper):
+        raise ValueError("intervals must have lower <= upper in every case")
+    num_covered = int(np.sum((lower <= truths) & (truths <= upper)))
+    num_total = int(truths.size)
+    pvalues = _binomial_pvalues(num_total, float(level))
+    accepted = np.flatnonzero(pvalues >= alpha)
+    pmf = stats.binom.pmf(np.arange(num_total + 1), num_total, level)
+    return CoverageTest(
+        num_covered=num_covered,
+        num_total=num_total,
+        level=float(level),
+        pvalue=float(pvalues[num_covered]),
+        accept_low=int(accepted[0]),
+        accept_high=int(accepted[-1]),
+        false_alarm_rate=float(1.0 - pmf[accepted].sum()),
+        alpha=alpha,
+        passed=bool(pvalues[num_covered] >= alpha),
+    )
+
+
+def assert_coverage(
+    intervals, truths, level: float, *, alpha: float = DEFAULT_ALPHA, err_msg: str = ""
+) -> CoverageTest:
+    r"""Assert that ``level`` intervals cover their truths as often as they claim.
+
+    The exact binomial test of :func:`coverage_test` (see there for the
+    arguments and the formula); its false-alarm rate on calibrated intervals is
+    at most ``alpha``.
+
+    Returns
+    -------
+    CoverageTest
+        When the assertion holds.
+
+    Raises
+    ------
+    AssertionError
+        Stating the expected number covered :math:`n\gamma` with its
+        acceptance range, the number seen, the difference, and the p-value.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> truths = np.random.default_rng(0).normal(size=1000)
+    >>> intervals = np.stack([np.full(1000, -1.96), np.full(1000, 1.96)], axis=-1)
+    >>> assert_coverage(intervals, truths, 0.95).passed
+    True
+    """
+    result = coverage_test(intervals, truths, level, alpha=alpha)
+    if not result.passed:
+        n, k = result.num_total, result.num_covered
+        _fail(
+            f"Intervals of level {result.level:g} {'under' if k < n * result.level else 'over'}-cover: "
+            f"expected {n * result.level:.1f} of {n} covered (accepted [{result.accept_low}, "
+            f"{result.accept_high}]), seen {k} ({k / n:.4f}), off by {k - n * result.level:+.1f} "
+            f"(two-sided binomial p = {result.pvalue:.2g} < alpha = {result.alpha:g})",
+            [],
+            err_msg,
+        )
+    return result
