@@ -1,6 +1,8 @@
-"""Test configuration: float64 and a persistent XLA compilation cache."""
+"""Test configuration: float64, a persistent XLA compilation cache, shared fixtures."""
 
 import os
+import sys
+import types
 from pathlib import Path
 
 os.environ.setdefault(
@@ -11,3 +13,47 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+def _fake_suite(passed=True, interrupt=False):
+    """A module that follows the report's suite contract, in milliseconds."""
+    from btlt_ppl import report
+    from btlt_ppl.validation._result import make_result
+
+    module = types.ModuleType("fake_suite")
+    module.TITLE = "A fake suite"
+    module.SIZES = {p: {} for p in report.PROFILES}
+
+    def run(profile, seed=0, progress=True):
+        if interrupt:
+            raise KeyboardInterrupt
+        return make_result(
+            "fake", {"x": (("i",), np.arange(3.0) + seed)}, {"x_is_fine": passed}, {"seed": seed, "profile": profile}
+        )
+
+    def plot(result):
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots()
+        ax.plot(result.x.values)
+        return {"line": fig}
+
+    module.run, module.plot = run, plot
+    module.describe = lambda result: "<p>fake description</p>"
+    return module
+
+
+@pytest.fixture
+def fake_report_suite(monkeypatch):
+    """Replace the report's suites by one fake suite: ``fake_report_suite(passed=..., interrupt=...)``."""
+    from btlt_ppl import report
+
+    def install(**kwargs):
+        monkeypatch.setitem(sys.modules, "fake_suite", _fake_suite(**kwargs))
+        monkeypatch.setattr(report, "SUITES", {"fake": "fake_suite"})
+
+    return install

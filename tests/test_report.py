@@ -1,56 +1,18 @@
 """``btlt report``: atomic folder, refusals, exit codes, interruption, and every section rendered."""
 
 import json
-import sys
-import types
 
 import matplotlib
-import numpy as np
-import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli, report
-from btlt_ppl.validation._result import make_result
 
 matplotlib.use("Agg")
 runner = CliRunner()
 
 
-def _fake_suite(passed=True, interrupt=False):
-    module = types.ModuleType("fake_suite")
-    module.TITLE = "A fake suite"
-    module.SIZES = {p: {} for p in report.PROFILES}
-
-    def run(profile, seed=0, progress=True):
-        if interrupt:
-            raise KeyboardInterrupt
-        return make_result(
-            "fake", {"x": (("i",), np.arange(3.0) + seed)}, {"x_is_fine": passed}, {"seed": seed, "profile": profile}
-        )
-
-    def plot(result):
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots()
-        ax.plot(result.x.values)
-        return {"line": fig}
-
-    module.run, module.plot = run, plot
-    module.describe = lambda result: "<p>fake description</p>"
-    return module
-
-
-@pytest.fixture
-def fake(monkeypatch):
-    def install(**kwargs):
-        monkeypatch.setitem(sys.modules, "fake_suite", _fake_suite(**kwargs))
-        monkeypatch.setattr(report, "SUITES", {"fake": "fake_suite"})
-
-    return install
-
-
-def test_report_writes_page_summary_results_and_figures(tmp_path, fake):
-    fake()
+def test_report_writes_page_summary_results_and_figures(tmp_path, fake_report_suite):
+    fake_report_suite()
     out = tmp_path / "rep"
     result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--seed", "3"])
     assert result.exit_code == 0, result.output
@@ -64,8 +26,8 @@ def test_report_writes_page_summary_results_and_figures(tmp_path, fake):
     assert [p.name for p in tmp_path.iterdir()] == ["rep"]
 
 
-def test_failed_check_sets_exit_code_but_still_writes_the_report(tmp_path, fake):
-    fake(passed=False)
+def test_failed_check_sets_exit_code_but_still_writes_the_report(tmp_path, fake_report_suite):
+    fake_report_suite(passed=False)
     out = tmp_path / "rep"
     result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny"])
     assert result.exit_code == 1
@@ -73,8 +35,8 @@ def test_failed_check_sets_exit_code_but_still_writes_the_report(tmp_path, fake)
     assert json.loads((out / "summary.json").read_text())["passed"] is False
 
 
-def test_existing_folder_is_refused_without_force_and_replaced_whole_with_it(tmp_path, fake):
-    fake()
+def test_existing_folder_is_refused_without_force_and_replaced_whole_with_it(tmp_path, fake_report_suite):
+    fake_report_suite()
     out = tmp_path / "rep"
     out.mkdir()
     (out / "keep.txt").write_text("old")
@@ -87,8 +49,8 @@ def test_existing_folder_is_refused_without_force_and_replaced_whole_with_it(tmp
     assert [p.name for p in tmp_path.iterdir()] == ["rep"]
 
 
-def test_unknown_profile_and_unwritable_destination_are_refused(tmp_path, fake):
-    fake()
+def test_unknown_profile_and_unwritable_destination_are_refused(tmp_path, fake_report_suite):
+    fake_report_suite()
     bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "r"), "--profile", "huge"])
     assert bad.exit_code == 2 and "profile" in bad.output
     blocker = tmp_path / "file"
@@ -98,16 +60,16 @@ def test_unknown_profile_and_unwritable_destination_are_refused(tmp_path, fake):
     assert blocker.read_text() == "x"
 
 
-def test_interrupt_leaves_no_partial_report(tmp_path, fake):
-    fake(interrupt=True)
+def test_interrupt_leaves_no_partial_report(tmp_path, fake_report_suite):
+    fake_report_suite(interrupt=True)
     out = tmp_path / "rep"
     result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny"])
     assert result.exit_code == 130
     assert list(tmp_path.iterdir()) == []
 
 
-def test_same_seed_gives_identical_results(tmp_path, fake):
-    fake()
+def test_same_seed_gives_identical_results(tmp_path, fake_report_suite):
+    fake_report_suite()
     for name in ("a", "b"):
         report.build_report(tmp_path / name, profile="tiny", seed=1, progress=False)
     assert (tmp_path / "a" / "fake.nc").read_bytes() == (tmp_path / "b" / "fake.nc").read_bytes()
