@@ -14,11 +14,17 @@ One function computes each method's per-pair term; the batch functions sum it
 over all pairs and the :class:`Localizer` adds and removes it one pair at a
 time, so the two cannot drift apart by construction.
 
+Beyond the paper (SPEC section 7): multiplicity corrections of the novelty
+test (``correction="bonferroni" | "holm"``) and a Bayesian novelty hypothesis
+:math:`T_{n+1}` (:func:`novel_log_likelihood`, :func:`novelty_posterior`).
+
 References
 ----------
 J. Carroll and K. Seppi, "A Bayesian Technique for Task Localization in
 Multiple Goal Markov Decision Processes", ICMLA 2004, sections 3-4.
 M. H. DeGroot, *Optimal Statistical Decisions*, McGraw-Hill, 1970, section 9.6.
+S. Holm, "A simple sequentially rejective multiple test procedure",
+*Scandinavian Journal of Statistics* 6, 65-70, 1979.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import gammaln, logsumexp
+from jax.scipy.special import betainc, gammaln, logsumexp
 from jax.scipy.stats import norm
 
 from btlt_ppl._checks import check_in_open_interval, concrete
@@ -42,6 +48,7 @@ from btlt_ppl.normal_gamma import (
     mean_variance,
     posterior,
 )
+from btlt_ppl.priors import across_library_prior
 
 __all__ = [
     "LibraryTables",
@@ -51,12 +58,17 @@ __all__ = [
     "btlt_log_likelihood",
     "log_task_posterior",
     "mse_distance",
+    "novel_log_likelihood",
+    "novel_task_prior",
+    "novelty_posterior",
     "novelty_test",
     "task_posterior",
     "trivial_bayes_log_likelihood",
 ]
 
 METHODS = ("btlt", "trivial_bayes")
+#: Multiplicity corrections of the novelty test across the tested pairs.
+CORRECTIONS = ("none", "bonferroni", "holm")
 
 
 # --------------------------------------------------------------------------- checks
@@ -68,6 +80,16 @@ def _check_min_samples(name: str, min_samples) -> None:
         return
     if value.ndim != 0 or not np.issubdtype(value.dtype, np.integer) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1; got {min_samples!r}")
+
+
+def _check_correction(correction: str) -> None:
+    if correction not in CORRECTIONS:
+        raise ValueError(f"correction must be one of {CORRECTIONS}; got {correction!r}")
+
+
+def _check_prior_novel(prior_novel) -> None:
+    if prior_novel is not None:
+        check_in_open_interval("prior_novel", prior_novel, 0.0, 1.0)
 
 
 def _check_library(library: NormalGamma, *, need_variance: bool) -> tuple[int, ...]:
@@ -206,8 +228,33 @@ def _z_score(tables: LibraryTables, target_mean, target_var_mean):
     return (target_mean - tables.theta) / jnp.sqrt(target_var_mean + tables.var_mean)
 
 
-def _critical_value(confidence):
-    return norm.ppf((1 + jnp.asarray(confidence, dtype=jnp.result_type(float))) / 2)
+def _critical_value(confidence, num_comparisons=1):
+    r""":math:`\Phi^{-1}(1 - (1 - c)/(2m))`: the paper's :math:`\Phi^{-1}((1+c)/2)` at :math:`m = 1`, Bonferroni's beyond.
+
+    Written through the lower tail, :math:`-\Phi^{-1}((1-c)/(2m))`, because
+    :math:`1 - (1-c)/(2m)` rounds away the level when :math:`m` is large.
+    """
+    level = 1 - jnp.asarray(confidence, dtype=jnp.result_type(float))
+    return -norm.ppf(level / (2 * jnp.maximum(num_comparisons, 1)))
+
+
+def _novel_term(prior: NormalGamma, target_mean, count, min_samples):
+    r"""The prior predictive :math:`\log t_{2\alpha_0}(x;\ \theta_0,\ \sqrt{\beta_0/\alpha_0\,(1/\tau_0 + 1/n_k)})`, 0 below ``min_samples``.
+
+    With :math:`\nu s^2 = 2\beta_0(1/\tau_0 + 1/n)` the Student-t kernel is
+    :math:`\log(1 + (x - \theta_0)^2 / (\nu s^2))`.
+    """
+    theta0, tau0, alpha0, beta0 = prior
+    used = count >= min_samples
+    n = jnp.where(used, count, 1)
+    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)
+    term = (
+        gammaln(alpha0 + 0.5)
+        - gammaln(alpha0)
+        - 0.5 * jnp.log(jnp.pi * nu_scale2)
+        - (alpha0 + 0.5) * jnp.log1p((target_mean - theta0) ** 2 / nu_scale2)
+    )
+    return jnp.where(used, term, 0.0)
 
 
 def _exceeds(tables: LibraryTables, target: NormalGamma, critical_value):
@@ -221,8 +268,31 @@ def _exceeds(tables: LibraryTables, target: NormalGamma, critical_value):
     return (target.theta - tables.theta) ** 2 > critical_value**2 * total_var
 
 
-def _exceed_term(tables: LibraryTables, target: NormalGamma, count, critical_value, min_samples):
-    return ((count >= min_samples) & _exceeds(tables, target, critical_value)).astype(jnp.int32)
+def _t_p_value(tables: LibraryTables, target: NormalGamma):
+    r"""Two-sided Student-t :math:`p` of the difference, for the corrected tests.
+
+    Given :math:`M_k` the target's posterior is :math:`t_{2\alpha_k}` with
+    scale :math:`s_k^2 = \beta_k/(\alpha_k\tau_k)`, so
+    :math:`t = (E[M_k] - E[M_g]) / \sqrt{s_k^2 + \mathrm{Var}[M_g]}` is
+    referred to :math:`t_{2\alpha_k}` (exact when the library task is
+    thoroughly learned and the target prior weak), with
+    :math:`P(|T_\nu| > x) = I_{\nu/(\nu + x^2)}(\nu/2, 1/2)`. A multiplicity
+    correction needs valid :math:`p` far in the tail, where :math:`\Phi`
+    under-states a Student-t's: at the level :math:`0.05/40` the normal tail
+    is too small by 1.6 times at 60 samples and 4.5 times at 7.
+    """
+    nu = 2 * target.alpha
+    scale2 = target.beta / (target.alpha * target.tau) + tables.var_mean
+    x2 = (target.theta - tables.theta) ** 2 / scale2
+    return betainc(nu / 2, 0.5, nu / (nu + x2))
+
+
+def _exceed_term(tables: LibraryTables, target: NormalGamma, count, critical_value, pair_level, min_samples):
+    r"""1 where a tested pair is rejected: the paper's :math:`|z|` test, or :math:`p_t \le` ``pair_level`` when that is > 0."""
+    rejected = jnp.where(
+        pair_level > 0, _t_p_value(tables, target) <= pair_level, _exceeds(tables, target, critical_value)
+    )
+    return ((count >= min_samples) & rejected).astype(jnp.int32)
 
 
 def _pair_axes(shape) -> tuple[int, ...]:
@@ -340,6 +410,103 @@ def mse_distance(library: NormalGamma, target: NormalGamma, count, min_samples=1
     return jnp.sum(term, axis=_pair_axes(shape))
 
 
+def novel_log_likelihood(novel_prior: NormalGamma, target: NormalGamma, count, min_samples=1):
+    r"""Log-likelihood of the target's per-pair means under the novel task :math:`T_{n+1}`.
+
+    A task outside the library has unknown per-pair means drawn from the
+    across-library empirical prior :math:`(\theta_0, \tau_0, \alpha_0,
+    \beta_0)` (:func:`novel_task_prior`). Integrating
+    them out gives the prior predictive of the mean of :math:`n_k` rewards
+    (SPEC section 2), a Student-t per visited pair:
+
+    .. math::
+
+        \log P(E[M_k] \mid T_{n+1}) = \sum_{s,a:\ n_k \ge m}
+        \log t_{2\alpha_0}\!\left(\theta_k;\ \theta_0,\
+        \sqrt{\frac{\beta_0}{\alpha_0}\left(\frac1{\tau_0} + \frac1{n_k}\right)}\right).
+
+    It is scored on the same datum as :func:`btlt_log_likelihood` (the
+    target's ``theta``), so the :math:`n + 1` hypotheses compete on one
+    number per pair. Given the sample mean as ``theta`` it is exactly the
+    prior predictive of the observed mean.
+
+    Why it avoids the paper's self-match failure: the paper's naive extra
+    task takes the target's own estimates :math:`E[M_k]` as its means, so it
+    fits the data perfectly and wins whenever a pair has few samples. Here
+    the means of :math:`T_{n+1}` are not fitted but integrated over the prior:
+    the predictive is wider than a library task's law by the prior spread
+    :math:`\beta_0/(\alpha_0\tau_0)` of the means, and its density at the
+    data is lower by that width (an Occam factor). The novel task therefore
+    wins only when the data sit far from every library task, by more than the
+    spread the library itself shows at those pairs.
+
+    Parameters
+    ----------
+    novel_prior : NormalGamma
+        The law of a new task's per-pair reward model (:func:`novel_task_prior`).
+    target : NormalGamma
+        The target's posterior, broadcasting to ``novel_prior``'s shape; only ``theta`` is used.
+    count : array
+        :math:`n_k` per pair.
+    min_samples : int
+        :math:`m \ge 1`: pairs with fewer samples are ignored.
+
+    Returns
+    -------
+    array
+        The scalar log-likelihood.
+
+    Raises
+    ------
+    ValueError
+        On invalid prior parameters, a shape mismatch or ``min_samples`` not an
+        integer >= 1.
+    """
+    novel_prior.validate()
+    shape = np.broadcast_shapes(*(np.shape(x) for x in novel_prior))
+    _check_pairs(shape, **{"target.theta": target.theta, "count": count})
+    _check_min_samples("min_samples", min_samples)
+    return jnp.sum(_novel_term(novel_prior, target.theta, count, min_samples))
+
+
+def novel_task_prior(library: NormalGamma, tau="moment") -> NormalGamma:
+    r"""The law of a new task's per-pair reward model: across-library, with a moment-matched shape.
+
+    :func:`~btlt_ppl.priors.across_library_prior` with :math:`\tau_0` as given
+    and, per pair, the shape :math:`\alpha_0` matched to how much the
+    library's reward variances :math:`v_i = E[S_i^2]` differ: an inverse-gamma
+    variance with mean :math:`\bar v` and variance :math:`\mathrm{Var}_i(v_i)`
+    has
+
+    .. math::
+
+        \alpha_0 = 2 + \bar v^2 / \mathrm{Var}_i(v_i),
+
+    clipped to :math:`[2, \min_i \alpha_i]` (a new task's variance is never
+    better known than a learned task's). Why not the target prior's
+    :math:`\alpha_0 = 2`: the Student-t of 4 degrees of freedom with the same
+    variance is *peakier* than a learned task's near-normal law, so on pairs
+    where every task agrees (turns, walls) the novel task would gain about 0.3
+    nats per visited pair and always win. With the variance as well known as
+    the library knows it, such pairs carry no evidence either way.
+
+    Parameters
+    ----------
+    library : NormalGamma
+        ``[n_tasks, *pair_shape]`` posteriors, every :math:`\alpha_i > 1`.
+    tau : "moment" or float
+        :math:`\tau_0` of :func:`~btlt_ppl.priors.across_library_prior`.
+    """
+    _check_library(library, need_variance=True)
+    variance = expected_variance(library)
+    mean = jnp.mean(variance, axis=0)
+    spread = jnp.var(variance, axis=0)
+    ceiling = jnp.min(jnp.broadcast_to(library.alpha, variance.shape), axis=0)
+    ratio = mean**2 / jnp.maximum(spread, jnp.finfo(mean.dtype).tiny)
+    alpha0 = jnp.clip(2 + ratio, 2.0, jnp.maximum(ceiling, 2.0))
+    return across_library_prior(library, tau=tau, alpha=alpha0)
+
+
 def log_task_posterior(log_likelihood, log_prior=None):
     r"""Log posterior over tasks, normalised by log-sum-exp.
 
@@ -399,21 +566,91 @@ def task_posterior(log_likelihood, log_prior=None):
     return jnp.exp(log_task_posterior(log_likelihood, log_prior))
 
 
+def _with_novel_prior(log_prior, num_tasks: int, prior_novel, dtype):
+    r"""``[n + 1]`` log prior: :math:`(1-\rho) P(T_i)` for the library, :math:`\rho` for :math:`T_{n+1}`."""
+    rho = jnp.asarray(1 / (num_tasks + 1) if prior_novel is None else prior_novel, dtype)
+    library = jnp.zeros(num_tasks, dtype) if log_prior is None else jnp.asarray(log_prior, dtype)
+    library = log_task_posterior(library)
+    return jnp.concatenate([library + jnp.log1p(-rho), jnp.log(rho)[None]])
+
+
+def novelty_posterior(
+    library: NormalGamma,
+    novel_prior: NormalGamma,
+    target: NormalGamma,
+    count,
+    log_prior=None,
+    prior_novel=None,
+    min_samples=1,
+):
+    r"""Posterior over the library tasks and the novel task :math:`T_{n+1}` (the last entry).
+
+    .. math::
+
+        P(T_i \mid \mathrm{data}) \propto P(T_i)\, P(E[M_k] \mid T_i), \qquad
+        i = 1..n+1,
+
+    with the BTLT likelihood (:func:`btlt_log_likelihood`) for the library
+    tasks and the prior predictive (:func:`novel_log_likelihood`) for
+    :math:`T_{n+1}`; the prior is :math:`(1 - \rho) P(T_i)` for the library
+    and :math:`\rho` for novelty. :math:`P(T_{n+1} \mid \mathrm{data})` is the
+    probability that the target is novel, calibrated when the data follow
+    this model (checked by simulation in ``validation/novelty.py``).
+
+    Parameters
+    ----------
+    library, target, count, min_samples
+        As for :func:`btlt_log_likelihood`.
+    novel_prior : NormalGamma
+        The law of a new task's reward model (:func:`novel_task_prior`).
+    log_prior : array, optional
+        ``[n_tasks]`` log prior over the library tasks; uniform by default.
+    prior_novel : float, optional
+        :math:`\rho \in (0, 1)`; default :math:`1/(n + 1)`, uniform over the
+        :math:`n + 1` hypotheses when ``log_prior`` is uniform.
+
+    Returns
+    -------
+    array
+        ``[n_tasks + 1]`` probabilities, summing to 1.
+
+    Raises
+    ------
+    ValueError
+        As :func:`btlt_log_likelihood` and :func:`novel_log_likelihood`, or
+        ``prior_novel`` outside (0, 1).
+    """
+    log_lik = btlt_log_likelihood(library, target, count, min_samples)
+    log_lik_novel = novel_log_likelihood(novel_prior, target, count, min_samples)
+    _check_prior_novel(prior_novel)
+    if log_prior is not None:
+        _check_log_prior(log_prior, log_lik.shape[0])
+    prior = _with_novel_prior(log_prior, log_lik.shape[0], prior_novel, log_lik.dtype)
+    return task_posterior(jnp.append(log_lik, log_lik_novel), prior)
+
+
 class NoveltyResult(NamedTuple):
     r"""Outcome of the novelty test of the target against one library task :math:`g`.
 
     Parameters
     ----------
     is_novel : bool array
-        True when some tested pair has :math:`|z| >` ``critical_value``.
+        True when some tested pair is rejected.
     z : array
         Per-pair :math:`z`, 0 where the pair is not tested (never NaN).
     tested : bool array
         Per pair, :math:`n_k \ge` ``min_samples``.
     critical_value : array
-        :math:`\Phi^{-1}((1 + c)/2)`.
+        :math:`\Phi^{-1}((1 + c)/2)` uncorrected; when corrected, the normal
+        :math:`\Phi^{-1}(1 - (1-c)/(2m))` for reference only (the corrected
+        decisions use the Student-t :math:`p_t`).
     num_tested : int array
-        The number of tested pairs.
+        :math:`m`, the number of tested pairs.
+    p_value : array
+        Per-pair two-sided :math:`p`, 1 where not tested: :math:`2\Phi(-|z|)`
+        uncorrected (the paper), the Student-t :math:`p_t` when corrected.
+    rejected : bool array
+        Per pair, rejected after the correction.
     """
 
     is_novel: jnp.ndarray
@@ -421,12 +658,58 @@ class NoveltyResult(NamedTuple):
     tested: jnp.ndarray
     critical_value: jnp.ndarray
     num_tested: jnp.ndarray
+    p_value: jnp.ndarray
+    rejected: jnp.ndarray
+
+
+def _holm_rejected(p_value, tested, level, num_tested):
+    r"""Holm's step-down: reject :math:`p_{(1)}..p_{(k)}`, the longest run with :math:`p_{(j)} \le a/(m - j + 1)`."""
+    flat_p = jnp.where(tested, p_value, 2.0).ravel()
+    order = jnp.argsort(flat_p)
+    rank = jnp.arange(flat_p.size)
+    threshold = jnp.where(rank < num_tested, level / jnp.maximum(num_tested - rank, 1), -1.0)
+    run = jnp.cumprod(flat_p[order] <= threshold)
+    rejected_sorted = run.astype(bool)
+    rejected = jnp.zeros(flat_p.size, bool).at[order].set(rejected_sorted)
+    return rejected.reshape(p_value.shape) & tested
+
+
+def _novelty(tables: LibraryTables, target: NormalGamma, count, confidence, min_samples, correction):
+    """The novelty test against one task's ``tables``, without argument checks (jittable)."""
+    tested = count >= min_samples
+    num_tested = jnp.sum(tested)
+    z = jnp.where(tested, _z_score(tables, target.theta, mean_variance(target)), 0.0)
+    critical_value = _critical_value(confidence, 1 if correction == "none" else num_tested)
+    level = 1 - jnp.asarray(confidence, dtype=z.dtype)
+    if correction == "none":
+        p_value = jnp.where(tested, 2 * norm.cdf(-jnp.abs(z)), 1.0)
+        rejected = tested & _exceeds(tables, target, critical_value)
+    else:
+        p_value = jnp.where(tested, _t_p_value(tables, target), 1.0)
+        if correction == "holm":
+            rejected = _holm_rejected(p_value, tested, level, num_tested)
+        else:
+            rejected = tested & (p_value <= level / jnp.maximum(num_tested, 1))
+    return NoveltyResult(
+        is_novel=jnp.any(rejected),
+        z=z,
+        tested=tested,
+        critical_value=critical_value,
+        num_tested=num_tested,
+        p_value=p_value,
+        rejected=rejected,
+    )
 
 
 def novelty_test(
-    library_task: NormalGamma, target: NormalGamma, count, confidence=0.95, min_samples=7
+    library_task: NormalGamma,
+    target: NormalGamma,
+    count,
+    confidence=0.95,
+    min_samples=7,
+    correction="none",
 ) -> NoveltyResult:
-    r"""Test :math:`H_0: k = g` pair by pair (Carroll & Seppi, section 4).
+    r"""Test :math:`H_0: k = g` pair by pair (Carroll & Seppi, section 4), optionally corrected.
 
     For every pair with :math:`n_k \ge` ``min_samples``,
 
@@ -434,11 +717,30 @@ def novelty_test(
 
         z = \frac{E[M_k] - E[M_g]}{\sqrt{\mathrm{Var}[M_k] + \mathrm{Var}[M_g]}},
         \qquad \mathrm{Var}[M] = \frac{\beta}{\tau(\alpha - 1)},
+        \qquad p = 2\Phi(-|z|).
 
-    and the target is novel iff some :math:`|z| > \Phi^{-1}((1 + c)/2)`. The
-    caller picks :math:`g = \arg\max_i P(T_i)`. The paper's defaults are
-    :math:`c = 0.95` and ignoring pairs with 6 or fewer samples. A target pair
-    with :math:`\alpha_k \le 1` has infinite variance, hence :math:`z = 0`.
+    The caller picks :math:`g = \arg\max_i P(T_i)`. With :math:`a = 1 - c`
+    and :math:`m` tested pairs:
+
+    - ``"none"`` (the paper): novel iff some :math:`|z| > \Phi^{-1}(1 - a/2)`.
+      Repeated over :math:`m` pairs its false-novelty rate grows towards
+      :math:`1 - (1 - a)^m`.
+    - ``"bonferroni"``: reject pairs with :math:`p_t \le a/m`; the
+      family-wise error over the pairs is at most :math:`a`. The corrected
+      tests use the Student-t :math:`p_t` of the target's posterior
+      (``_t_p_value``): the normal tail is far too thin at the small
+      per-pair levels a correction asks for.
+    - ``"holm"``: step-down on the sorted :math:`p_{t(1)} \le .. \le p_{t(m)}`,
+      rejecting :math:`p_{(j)}` while :math:`p_{(i)} \le a/(m - i + 1)` for
+      all :math:`i \le j`. Same family-wise error bound, and never fewer
+      rejected pairs than Bonferroni; but its first step *is* Bonferroni's, so
+      the global decision ``is_novel`` is identical. Holm only adds which
+      pairs are rejected.
+
+    These bound the error of one test at one time given normal :math:`z`; the
+    localizer tests at every step, which no per-step correction controls
+    (``validation/novelty.py`` measures both). A target pair with
+    :math:`\alpha_k \le 1` has infinite variance, hence :math:`z = 0`.
 
     Parameters
     ----------
@@ -452,12 +754,15 @@ def novelty_test(
         :math:`c \in (0, 1)`.
     min_samples : int
         Pairs with fewer samples are not tested; >= 1.
+    correction : {"none", "bonferroni", "holm"}
+        The multiplicity correction across the tested pairs.
 
     Raises
     ------
     ValueError
         On a shape mismatch, ``confidence`` outside (0, 1), ``min_samples``
-        not an integer >= 1, or a library :math:`\alpha \le 1` (named).
+        not an integer >= 1, an unknown ``correction``, or a library
+        :math:`\alpha \le 1` (named).
     """
     as_library = NormalGamma(*(jnp.asarray(x)[None] for x in library_task))
     shape = _check_library(as_library, need_variance=True)
@@ -465,17 +770,10 @@ def novelty_test(
     _check_pairs(shape[1:], **{f"target.{k}": v for k, v in target._asdict().items()}, count=count)
     check_in_open_interval("confidence", confidence, 0.0, 1.0)
     _check_min_samples("min_samples", min_samples)
-    tables = _tables(library_task)
-    critical_value = _critical_value(confidence)
-    tested = jnp.broadcast_to(count >= min_samples, shape[1:])
-    z = jnp.where(tested, _z_score(tables, target.theta, mean_variance(target)), 0.0)
-    return NoveltyResult(
-        is_novel=jnp.any(tested & _exceeds(tables, target, critical_value)),
-        z=z,
-        tested=tested,
-        critical_value=critical_value,
-        num_tested=jnp.sum(tested),
-    )
+    _check_correction(correction)
+    tables = LibraryTables(*(jnp.broadcast_to(x, shape[1:]) for x in _tables(library_task)))
+    target = NormalGamma(*(jnp.broadcast_to(x, shape[1:]) for x in target))
+    return _novelty(tables, target, jnp.broadcast_to(count, shape[1:]), confidence, min_samples, correction)
 
 
 # --------------------------------------------------------------------------- anytime localizer
@@ -498,6 +796,8 @@ class LocalizerState(NamedTuple):
         ``[n_tasks]``: for task :math:`i`, the number of tested pairs with
         :math:`|z_i| >` critical, so the target is novel against :math:`g` iff
         ``num_exceed[g] > 0``. Integer, hence exact under any update order.
+    log_lik_novel : array
+        Scalar :func:`novel_log_likelihood` of the novel task :math:`T_{n+1}`.
     num_steps : int array
         Rewards seen so far.
     """
@@ -507,6 +807,7 @@ class LocalizerState(NamedTuple):
     log_lik_trivial: jnp.ndarray
     sq_dist_mse: jnp.ndarray
     num_exceed: jnp.ndarray
+    log_lik_novel: jnp.ndarray
     num_steps: jnp.ndarray
 
 
@@ -515,6 +816,7 @@ class _PairTerms(NamedTuple):
     trivial: jnp.ndarray
     sq_dist: jnp.ndarray
     exceed: jnp.ndarray
+    novel: jnp.ndarray
 
 
 class Localizer(NamedTuple):
@@ -530,6 +832,22 @@ class Localizer(NamedTuple):
     term). In float64 this stays orders of magnitude below 1e-9 relative to the
     sums over thousands of steps (tested); in float32 long runs should call
     :meth:`recompute` now and then.
+
+    Multiplicity corrections (``correction`` of :meth:`build`): the running
+    exceedance count needs one fixed level, so ``"bonferroni"`` and
+    ``"holm"`` count pairs with Student-t :math:`p_t \le (1-c)/m`
+    (:func:`novelty_test`) at a fixed :math:`m` = ``num_comparisons`` (default :math:`P`, an upper bound on the
+    number of tested pairs, so the family-wise error over pairs stays at most
+    :math:`1 - c` at every step but is conservative early on). Holm's global
+    decision equals Bonferroni's at the same :math:`m` (:func:`novelty_test`);
+    the exact test with :math:`m` = the pairs tested so far, and Holm's
+    per-pair rejections, are the ``O(P)`` recompute-on-demand
+    :meth:`novelty`.
+
+    The Bayesian novelty hypothesis :math:`T_{n+1}` (:func:`novel_log_likelihood`)
+    is a running sum like the others, ``O(1)`` per reward, with
+    :func:`novel_task_prior` as the law of a new task; :meth:`novelty_posterior` gives
+    the ``[n_tasks + 1]`` posterior.
 
     The localizer is a pytree of arrays: build it with :meth:`build`, close
     over it or pass it through ``jit``; ``init``, ``update`` and ``posterior``
@@ -550,6 +868,15 @@ class Localizer(NamedTuple):
         :math:`\Phi^{-1}((1+c)/2)` of the novelty test.
     novelty_min_samples : int array
         Novelty-test threshold (default 7).
+    confidence : array
+        :math:`c`, for the on-demand :meth:`novelty`.
+    log_prior_novel : array
+        ``[n_tasks + 1]`` log prior of the library tasks and :math:`T_{n+1}` (last).
+    novel_prior : NormalGamma
+        The law of a new task per flat pair, ``[P]``.
+    pair_level : array
+        0 for the paper's test; :math:`(1 - c)/m` when corrected, the per-pair
+        level of the Student-t :math:`p_t`.
     """
 
     tables: LibraryTables
@@ -558,6 +885,10 @@ class Localizer(NamedTuple):
     min_samples: jnp.ndarray
     critical_value: jnp.ndarray
     novelty_min_samples: jnp.ndarray
+    confidence: jnp.ndarray
+    log_prior_novel: jnp.ndarray
+    novel_prior: NormalGamma
+    pair_level: jnp.ndarray
 
     @classmethod
     def build(
@@ -568,6 +899,10 @@ class Localizer(NamedTuple):
         min_samples=1,
         confidence=0.95,
         novelty_min_samples=7,
+        correction="none",
+        num_comparisons=None,
+        prior_novel=None,
+        novel_prior=None,
     ) -> Localizer:
         r"""Check the arguments and precompute the library tables.
 
@@ -590,12 +925,22 @@ class Localizer(NamedTuple):
             The novelty test's :math:`c \in (0, 1)`.
         novelty_min_samples : int
             Pairs with fewer samples are not tested for novelty.
+        correction : {"none", "bonferroni", "holm"}
+            Multiplicity correction of the running novelty count (class docstring).
+        num_comparisons : int, optional
+            The fixed :math:`m` of a correction; default :math:`P`, the number of pairs.
+        prior_novel : float, optional
+            :math:`\rho = P(T_{n+1}) \in (0, 1)`; default :math:`1/(n_{\mathrm{tasks}} + 1)`.
+        novel_prior : NormalGamma, optional
+            The law of a new task, broadcasting to ``pair_shape``; default
+            :func:`novel_task_prior` of ``library``.
 
         Raises
         ------
         ValueError
             On a shape mismatch, a library :math:`\alpha \le 1` (named), a bad
-            ``log_prior``, ``confidence`` outside (0, 1), or a threshold that
+            ``log_prior``, ``confidence`` or ``prior_novel`` outside (0, 1), an
+            unknown ``correction``, or a threshold or ``num_comparisons`` that
             is not an integer >= 1.
         """
         shape = _check_library(library, need_variance=True)
@@ -606,7 +951,12 @@ class Localizer(NamedTuple):
         check_in_open_interval("confidence", confidence, 0.0, 1.0)
         _check_min_samples("min_samples", min_samples)
         _check_min_samples("novelty_min_samples", novelty_min_samples)
+        _check_correction(correction)
+        _check_prior_novel(prior_novel)
         num_tasks, num_pairs = shape[0], math.prod(shape[1:])
+        if num_comparisons is None:
+            num_comparisons = num_pairs
+        _check_min_samples("num_comparisons", num_comparisons)
         dtype = jnp.result_type(float, *library)
         if log_prior is None:
             log_prior = jnp.zeros(num_tasks, dtype)
@@ -615,16 +965,27 @@ class Localizer(NamedTuple):
             *(jnp.broadcast_to(x, shape).reshape(num_tasks, num_pairs) for x in library)
         )
         tables = LibraryTables(*(x.T for x in _tables(flat)))
-        prior = NormalGamma(
-            *(jnp.broadcast_to(x, shape[1:]).reshape(num_pairs) for x in target_prior)
+        if novel_prior is None:
+            novel_prior = novel_task_prior(library)
+        novel_prior.validate()
+        _check_pairs(
+            shape[1:], **{f"novel_prior.{k}": v for k, v in novel_prior._asdict().items()}
         )
+
+        def flat_pairs(ng):
+            return NormalGamma(*(jnp.broadcast_to(x, shape[1:]).reshape(num_pairs) for x in ng))
+
         return cls(
             tables=tables,
-            target_prior=prior,
+            target_prior=flat_pairs(target_prior),
             log_prior=log_task_posterior(jnp.asarray(log_prior, dtype)),
             min_samples=jnp.asarray(min_samples),
-            critical_value=_critical_value(confidence),
+            critical_value=_critical_value(confidence, 1 if correction == "none" else num_comparisons),
             novelty_min_samples=jnp.asarray(novelty_min_samples),
+            confidence=jnp.asarray(confidence, dtype),
+            log_prior_novel=_with_novel_prior(log_prior, num_tasks, prior_novel, dtype),
+            novel_prior=flat_pairs(novel_prior),
+            pair_level=jnp.asarray(0.0 if correction == "none" else (1 - confidence) / num_comparisons, dtype),
         )
 
     @property
@@ -637,7 +998,9 @@ class Localizer(NamedTuple):
         """The number of library tasks."""
         return self.tables.theta.shape[1]
 
-    def _terms(self, tables: LibraryTables, prior: NormalGamma, stats: RewardStats) -> _PairTerms:
+    def _terms(
+        self, tables: LibraryTables, prior: NormalGamma, novel: NormalGamma, stats: RewardStats
+    ) -> _PairTerms:
         # Broadcasting rule: ``tables`` is [..., n_tasks], prior and stats [...].
         stats_b = RewardStats(*(x[..., None] for x in stats))
         target = posterior(NormalGamma(*(x[..., None] for x in prior)), stats_b)
@@ -646,8 +1009,14 @@ class Localizer(NamedTuple):
             trivial=_trivial_term(tables, stats_b, self.min_samples),
             sq_dist=_sq_dist_term(tables, target.theta, stats_b.count, self.min_samples),
             exceed=_exceed_term(
-                tables, target, stats_b.count, self.critical_value, self.novelty_min_samples
+                tables,
+                target,
+                stats_b.count,
+                self.critical_value,
+                self.pair_level,
+                self.novelty_min_samples,
             ),
+            novel=_novel_term(novel, target.theta[..., 0], stats.count, self.min_samples),
         )
 
     def init(self) -> LocalizerState:
@@ -660,6 +1029,7 @@ class Localizer(NamedTuple):
             log_lik_trivial=zeros,
             sq_dist_mse=zeros,
             num_exceed=jnp.zeros(self.num_tasks, jnp.int32),
+            log_lik_novel=jnp.zeros((), dtype),
             num_steps=jnp.zeros((), jnp.int32),
         )
 
@@ -682,25 +1052,31 @@ class Localizer(NamedTuple):
             raise ValueError(f"pair must be an integer in [0, {self.num_pairs}); got {pair!r}")
         row = LibraryTables(*(x[pair] for x in self.tables))
         prior = NormalGamma(*(x[pair] for x in self.target_prior))
+        novel = NormalGamma(*(x[pair] for x in self.novel_prior))
         old_stats = RewardStats(*(x[pair] for x in state.stats))
         new_stats = add_reward(old_stats, reward)
-        old = self._terms(row, prior, old_stats)
-        new = self._terms(row, prior, new_stats)
+        old = self._terms(row, prior, novel, old_stats)
+        new = self._terms(row, prior, novel, new_stats)
         return LocalizerState(
             stats=RewardStats(*(x.at[pair].set(v) for x, v in zip(state.stats, new_stats))),
             log_lik_btlt=state.log_lik_btlt + (new.btlt - old.btlt),
             log_lik_trivial=state.log_lik_trivial + (new.trivial - old.trivial),
             sq_dist_mse=state.sq_dist_mse + (new.sq_dist - old.sq_dist),
             num_exceed=state.num_exceed + (new.exceed - old.exceed),
+            log_lik_novel=state.log_lik_novel + (new.novel - old.novel),
             num_steps=state.num_steps + 1,
         )
 
     def recompute(self, state: LocalizerState) -> LocalizerState:
         """Every sum recomputed from ``state.stats`` over all pairs, ``O(n_tasks P)``."""
-        terms = self._terms(self.tables, self.target_prior, state.stats)
-        btlt, trivial, sq_dist, exceed = (jnp.sum(x, axis=0, dtype=x.dtype) for x in terms)
+        terms = self._terms(self.tables, self.target_prior, self.novel_prior, state.stats)
+        btlt, trivial, sq_dist, exceed, novel = (jnp.sum(x, axis=0, dtype=x.dtype) for x in terms)
         return state._replace(
-            log_lik_btlt=btlt, log_lik_trivial=trivial, sq_dist_mse=sq_dist, num_exceed=exceed
+            log_lik_btlt=btlt,
+            log_lik_trivial=trivial,
+            sq_dist_mse=sq_dist,
+            num_exceed=exceed,
+            log_lik_novel=novel,
         )
 
     def posterior(self, state: LocalizerState, method: str = "btlt"):
@@ -722,3 +1098,32 @@ class Localizer(NamedTuple):
     def is_novel(self, state: LocalizerState):
         """The novelty test against BTLT's most probable task: ``num_exceed[g] > 0``."""
         return state.num_exceed[self.best_task(state)] > 0
+
+    def novelty(self, state: LocalizerState, correction: str = "holm") -> NoveltyResult:
+        r"""The exact novelty test against :math:`g` from ``state.stats``, ``O(P)`` (recompute on demand).
+
+        :func:`novelty_test` with :math:`m` = the pairs tested so far (flat
+        ``[P]`` fields), where the running :meth:`is_novel` uses the build's
+        fixed critical value. With ``correction="none"`` the two agree.
+
+        Raises
+        ------
+        ValueError
+            On an unknown ``correction``.
+        """
+        _check_correction(correction)
+        g = self.best_task(state)
+        tables = LibraryTables(*(x[:, g] for x in self.tables))
+        target = posterior(self.target_prior, state.stats)
+        return _novelty(
+            tables, target, state.stats.count, self.confidence, self.novelty_min_samples, correction
+        )
+
+    def novelty_posterior(self, state: LocalizerState):
+        r"""``[n_tasks + 1]`` :math:`P(T_i \mid \mathrm{data})`: BTLT's library tasks and :math:`T_{n+1}` last (:func:`novelty_posterior`)."""
+        log_lik = jnp.append(state.log_lik_btlt, state.log_lik_novel)
+        return task_posterior(log_lik, self.log_prior_novel)
+
+    def prob_novel(self, state: LocalizerState):
+        r""":math:`P(T_{n+1} \mid \mathrm{data})`, the Bayesian probability that the target is novel."""
+        return self.novelty_posterior(state)[-1]

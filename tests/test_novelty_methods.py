@@ -1,0 +1,250 @@
+"""Corrected novelty tests and the Bayesian novelty hypothesis T_{n+1}: formulas, error rates, calibration."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from btlt_ppl import NormalGamma, RewardStats, across_library_prior, mean_variance, posterior, subjective_prior
+from btlt_ppl.localize import (
+    Localizer,
+    btlt_log_likelihood,
+    novel_log_likelihood,
+    novel_task_prior,
+    novelty_posterior,
+    novelty_test,
+)
+
+# Sums of a few dozen float64 terms, each exact to a few ulps.
+RTOL = 1e-10
+
+NUM_TASKS, SHAPE = 4, (5, 4)
+
+
+def make_library(seed=0, tau=1e4):
+    rng = np.random.default_rng(seed)
+    full = (NUM_TASKS, *SHAPE)
+    return NormalGamma(
+        theta=jnp.asarray(rng.normal(0, 2, full)),
+        tau=jnp.full(full, tau),
+        alpha=jnp.asarray(rng.uniform(30, 300, full)),
+        beta=jnp.asarray(rng.uniform(10, 300, full)),
+    )
+
+
+LIBRARY = make_library()
+
+
+def some_target(seed=1, max_count=12):
+    rng = np.random.default_rng(seed)
+    count = rng.integers(0, max_count + 1, SHAPE).astype(float)
+    stats_ = RewardStats(
+        jnp.asarray(count),
+        jnp.asarray(np.where(count > 0, rng.normal(0, 2, SHAPE), 0.0)),
+        jnp.asarray(count * rng.uniform(0.5, 2, SHAPE)),
+    )
+    return stats_, posterior(subjective_prior(0.0, 1.0, 2.0, 1.0, shape=SHAPE), stats_)
+
+
+def task(i):
+    return NormalGamma(*(x[i] for x in LIBRARY))
+
+
+def holm_reference(p, tested, level):
+    """Holm (1979) by the textbook loop."""
+    order = [i for i in np.argsort(p, kind="stable") if tested[i]]
+    m = len(order)
+    rejected = np.zeros(p.size, bool)
+    for j, i in enumerate(order):
+        if p[i] > level / (m - j):
+            break
+        rejected[i] = True
+    return rejected
+
+
+@pytest.mark.parametrize("confidence, min_samples", [(0.95, 7), (0.8, 3), (0.99, 1)])
+def test_corrected_tests_match_scipy_and_holm_reference(confidence, min_samples):
+    stats_, target = some_target()
+    results = {
+        c: novelty_test(task(1), target, stats_.count, confidence, min_samples, correction=c)
+        for c in ("none", "bonferroni", "holm")
+    }
+    m = int(np.sum(np.asarray(stats_.count) >= min_samples))
+    level = 1 - confidence
+    z = np.asarray(results["none"].z)
+    np.testing.assert_allclose(results["none"].p_value, np.where(z != 0, 2 * stats.norm.sf(abs(z)), 1.0), rtol=RTOL)
+    np.testing.assert_allclose(results["bonferroni"].critical_value, stats.norm.isf(level / (2 * m)), rtol=RTOL)
+    theta_g, _, _, _ = (np.asarray(x) for x in task(1))
+    var_g = np.asarray(task(1).beta / (task(1).tau * (task(1).alpha - 1)))
+    th, tk, ak, bk = (np.asarray(x) for x in target)
+    p_t = 2 * stats.t.sf(np.abs(th - theta_g) / np.sqrt(bk / (ak * tk) + var_g), 2 * ak)
+    tested_grid = np.asarray(stats_.count) >= min_samples
+    np.testing.assert_allclose(results["holm"].p_value, np.where(tested_grid, p_t, 1.0), rtol=1e-8)
+    tested = np.asarray(results["holm"].tested).ravel()
+    holm = holm_reference(np.asarray(results["holm"].p_value).ravel(), tested, level)
+    np.testing.assert_array_equal(np.asarray(results["holm"].rejected).ravel(), holm)
+    bonf = np.asarray(results["bonferroni"].rejected).ravel()
+    # Holm rejects every pair Bonferroni rejects, and the global decisions agree.
+    assert (holm >= bonf).all()
+    assert bool(results["holm"].is_novel) == bool(results["bonferroni"].is_novel)
+    assert int(np.sum(results["none"].rejected)) >= int(np.sum(bonf))
+
+
+def test_holm_rejects_more_pairs_than_bonferroni_when_several_pairs_differ():
+    shape = (10,)
+    lib_task = NormalGamma(jnp.zeros(shape), jnp.full(shape, 1e4), jnp.full(shape, 500.0), jnp.full(shape, 500.0))
+    count = jnp.full(shape, 1e4)
+    prior = subjective_prior(0.0, 1e-3, 1e-3, 1e-3, shape=shape)
+    sd = jnp.sqrt(mean_variance(posterior(prior, RewardStats(count, jnp.zeros(shape), count))) + mean_variance(lib_task))
+    # t of 2.75, 2.79 and 3.56 at 2e4 degrees of freedom: Bonferroni's 10-pair
+    # level needs |t| > 2.81, Holm's second and third steps only 2.77 and 2.73.
+    means = sd * jnp.zeros(shape).at[:3].set(jnp.array([2.75, 2.79, 3.56]))
+    target = posterior(prior, RewardStats(count, means, count))
+    bonf = novelty_test(lib_task, target, count, 0.95, 7, "bonferroni")
+    holm = novelty_test(lib_task, target, count, 0.95, 7, "holm")
+    assert int(bonf.rejected.sum()) == 1 and int(holm.rejected.sum()) == 3
+
+
+def simulate_null_targets(key, lib_task, count, num_reps):
+    """Target statistics of normal rewards from library task ``lib_task``'s own means and variances."""
+    key_mean, key_m2 = jax.random.split(key)
+    sd = jnp.sqrt(lib_task.beta / (lib_task.alpha - 1))
+    shape = (num_reps, *count.shape)
+    mean = lib_task.theta + sd * jax.random.normal(key_mean, shape) / jnp.sqrt(count)
+    m2 = sd**2 * jax.random.chisquare(key_m2, count - 1, shape)
+    return RewardStats(jnp.broadcast_to(count, shape), mean, m2)
+
+
+def test_type_one_error_of_the_corrected_tests_is_at_most_nominal():
+    lib_task = task(2)
+    count = jnp.full(SHAPE, 60.0)
+    num_reps = 4000
+    null = simulate_null_targets(jax.random.key(3), lib_task, count, num_reps)
+    # A vanishing prior (tau, alpha, beta -> 0): E[M_k] is the sample mean and
+    # the target's t_{2 alpha_k} is the frequentist t of n - 1 = 59 degrees of
+    # freedom to within alpha's 1e-3, so the corrected p-values are exact.
+    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=SHAPE)
+
+    def reject(stats_, correction):
+        return novelty_test(lib_task, posterior(prior, stats_), count, 0.95, 7, correction).is_novel
+
+    rates = {
+        c: float(jnp.mean(jax.vmap(lambda s: reject(s, c))(null))) for c in ("none", "bonferroni", "holm")
+    }
+    # One-sided binomial 99.9 % upper bound of a true 5 % rate over num_reps replications.
+    bound = stats.binom.ppf(0.999, num_reps, 0.05) / num_reps
+    assert rates["bonferroni"] <= bound and rates["holm"] <= bound
+    # Negative control: uncorrected, 20 pairs at 5 % each reject far more often (1 - 0.95^20 = 0.64).
+    assert rates["none"] > 0.5
+
+
+def test_novel_log_likelihood_matches_the_scipy_prior_predictive():
+    stats_, target = some_target()
+    prior = novel_task_prior(LIBRARY)
+    got = novel_log_likelihood(prior, target, stats_.count, 2)
+    theta0, tau0, alpha0, beta0 = (np.asarray(x) for x in prior)
+    count = np.asarray(stats_.count)
+    used = count >= 2
+    n = np.where(used, count, 1)
+    want = stats.t.logpdf(
+        np.asarray(target.theta), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n))
+    )
+    np.testing.assert_allclose(got, want[used].sum(), rtol=RTOL)
+
+
+def test_novel_task_prior_is_never_more_certain_than_the_library():
+    prior = novel_task_prior(LIBRARY)
+    assert (np.asarray(prior.alpha) >= 2).all()
+    assert (np.asarray(prior.alpha) <= np.asarray(LIBRARY.alpha).min(axis=0) + 1e-9).all()
+    # Tasks that agree on a pair's variance give the largest shape there.
+    same = LIBRARY._replace(alpha=jnp.full_like(LIBRARY.alpha, 100.0), beta=jnp.full_like(LIBRARY.beta, 50.0))
+    np.testing.assert_allclose(novel_task_prior(same).alpha, 100.0)
+
+
+def test_anytime_novelty_posterior_equals_the_batch_function():
+    prior = across_library_prior(LIBRARY)
+    localizer = Localizer.build(LIBRARY, prior, min_samples=2, prior_novel=0.2)
+    rng = np.random.default_rng(4)
+    pairs, rewards = rng.integers(0, 20, 200), rng.normal(0, 3, 200)
+
+    def body(state, x):
+        return localizer.update(state, *x), None
+
+    state, _ = jax.lax.scan(body, localizer.init(), (jnp.asarray(pairs), jnp.asarray(rewards)))
+    np.testing.assert_allclose(state.log_lik_novel, localizer.recompute(state).log_lik_novel, rtol=1e-9)
+    stats_ = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
+    target = posterior(prior, stats_)
+    want = novelty_posterior(LIBRARY, novel_task_prior(LIBRARY), target, stats_.count, prior_novel=0.2, min_samples=2)
+    np.testing.assert_allclose(localizer.novelty_posterior(state), want, rtol=1e-9)
+    assert abs(float(jnp.sum(want)) - 1) < 1e-12
+    np.testing.assert_allclose(
+        jnp.log(want[:-1] / want[:-1].sum()),
+        jax.nn.log_softmax(btlt_log_likelihood(LIBRARY, target, stats_.count, 2)),
+        rtol=1e-9,
+    )
+
+
+def test_on_demand_novelty_equals_the_running_flag_without_correction_and_is_exact_with_it():
+    prior = across_library_prior(LIBRARY)
+    plain = Localizer.build(LIBRARY, prior, novelty_min_samples=3)
+    rng = np.random.default_rng(8)
+    pairs, rewards = jnp.asarray(rng.integers(0, 20, 150)), jnp.asarray(rng.normal(0, 4, 150))
+    state = jax.lax.scan(lambda st, x: (plain.update(st, *x), None), plain.init(), (pairs, rewards))[0]
+    assert bool(plain.novelty(state, "none").is_novel) == bool(plain.is_novel(state))
+    stats_ = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
+    g = int(plain.best_task(state))
+    want = novelty_test(task(g), posterior(prior, stats_), stats_.count, 0.95, 3, "holm")
+    np.testing.assert_array_equal(np.asarray(plain.novelty(state).rejected).reshape(SHAPE), want.rejected)
+    # The anytime Bonferroni counts at the fixed m = P = 20 pairs, and with
+    # m given equal to the pairs tested so far it is the exact test.
+    bonf = Localizer.build(LIBRARY, prior, correction="bonferroni")
+    np.testing.assert_allclose(bonf.pair_level, 0.05 / 20, rtol=RTOL)
+    m = int(np.sum(np.asarray(state.stats.count) >= 7))
+    exact = Localizer.build(LIBRARY, prior, correction="bonferroni", num_comparisons=m)
+    assert int(exact.recompute(state).num_exceed[g]) == int(exact.novelty(state, "bonferroni").rejected.sum())
+
+
+def test_the_novelty_posterior_is_calibrated_on_its_own_generative_model():
+    """Draw T from its prior over n + 1 hypotheses, sample means from T's law, score them."""
+    num_reps, count = 6000, jnp.full(SHAPE, 3.0)
+    novel_prior = novel_task_prior(LIBRARY)
+    key_task, key_t, key_chi = jax.random.split(jax.random.key(11), 3)
+    truth = jax.random.randint(key_task, (num_reps,), 0, NUM_TASKS + 1)
+    stacked = NormalGamma(*(jnp.concatenate([x, y[None]]) for x, y in zip(LIBRARY, novel_prior)))
+    chosen = NormalGamma(*(x[truth] for x in stacked))
+    # BTLT's law of a library task's mean (scale^2 = beta/(alpha n)) and the
+    # prior predictive for T_{n+1}: exactly the model's likelihoods.
+    is_novel = (truth == NUM_TASKS)[:, None, None]
+    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / count)
+    t = jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
+    mean = chosen.theta + jnp.sqrt(scale2) * t
+    del key_chi
+
+    def prob_novel(m):
+        return novelty_posterior(LIBRARY, novel_prior, NormalGamma(m, 1.0, 2.0, 1.0), count)[-1]
+
+    p = np.asarray(jax.vmap(prob_novel)(mean))
+    hit = np.asarray(truth == NUM_TASKS)
+    # Reliability: in each probability bin, the novel frequency matches the
+    # mean predicted probability within 4 binomial standard errors.
+    bins = np.digitize(p, [0.1, 0.3, 0.5, 0.7, 0.9])
+    for b in np.unique(bins):
+        sel = bins == b
+        if sel.sum() < 30:
+            continue
+        se = np.sqrt(max(p[sel].mean() * (1 - p[sel].mean()), 1e-3) / sel.sum())
+        assert abs(hit[sel].mean() - p[sel].mean()) < 4 * se + 1e-3
+    assert abs(hit.mean() - p.mean()) < 4 * np.sqrt(0.2 * 0.8 / num_reps)
+
+
+def test_bad_corrections_and_novel_priors_are_refused():
+    stats_, target = some_target()
+    with pytest.raises(ValueError, match="correction must be one of"):
+        novelty_test(task(0), target, stats_.count, correction="sidak")
+    with pytest.raises(ValueError, match="correction must be one of"):
+        Localizer.build(LIBRARY, across_library_prior(LIBRARY), correction="fdr")
+    with pytest.raises(ValueError, match=r"prior_novel must lie in \(0.0, 1.0\)"):
+        Localizer.build(LIBRARY, across_library_prior(LIBRARY), prior_novel=1.0)
+    with pytest.raises(ValueError, match="num_comparisons must be an integer >= 1"):
+        Localizer.build(LIBRARY, across_library_prior(LIBRARY), correction="bonferroni", num_comparisons=0)
