@@ -1,0 +1,439 @@
+r"""Confidence threshold and minimum samples of the novelty test (SPEC sections 3 and 6).
+
+The paper's novelty test flags the target as new when some pair with
+:math:`n_k \ge m` has :math:`|z| > \Phi^{-1}((1 + c)/2)` against BTLT's most
+probable task; it found the results very sensitive to :math:`c` and that small
+samples cause false rejections, and used :math:`c = 0.95`, :math:`m = 7`. The
+suite sweeps :data:`CONFIDENCES` :math:`\times` :data:`MIN_SAMPLES` on the
+four-corner suite (14 tasks, the shared thoroughly learned library of
+:func:`~btlt_ppl.validation._libraries.four_corner_library`):
+
+- **in the library** (target ``j mod 14`` of run ``j``, full library): the
+  *false-novelty rate*, the fraction of runs flagged novel after each step
+  (``false_novelty_rate``, over ``budget`` and ``curve_step``), and the
+  fraction flagged at least once by then (``false_novelty_ever``);
+- **held out** (the same run replayed through the library without its target,
+  leave-one-out over the 14 tasks): the *detection rate*
+  (``detection_rate``, ``detection_ever``) and the *detection delay*: the
+  step of the first flag (``first_detection``, NaN if never) and the first step
+  from which the run stays flagged to its end (``settled_detection``, NaN if it
+  is not flagged at the end). ``median_detection_delay`` is the median of
+  ``first_detection`` with never-flagged runs counted as :math:`+\infty` (so it
+  is inf when more than half the runs are never flagged).
+
+Random exploration does not depend on the localizer, so each trajectory is
+recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
+replayed (:func:`~btlt_ppl.rollout.replay`) through a localizer whose
+``critical_value`` and ``novelty_min_samples`` are vmapped over the 30
+settings: one compiled call for the full library, and one per held-out task
+(14 calls of one compiled function, since every leave-one-out library has 13
+tasks). The novelty flags are reduced to the figures of merit inside the jit.
+
+Checks: the flags of every run and step are non-increasing in :math:`c` and in
+:math:`m` (an exact property: the argmax does not depend on either, a higher
+:math:`c` raises the bar and a higher :math:`m` tests fewer pairs); the
+multiplicity control: at :math:`c = 0.8, m = 1` nearly every library run is
+falsely flagged; and the paper's claim that ignoring pairs with 6 or fewer
+samples lowers false novelty. Whether the defaults detect held-out tasks
+better than they falsely flag library ones is recorded in ``claim_holds``, not
+gated: with pair-keyed statistics at slip 0.01 they do not (the z-test is
+fooled by slip mixtures seen a handful of times, which flag library and
+held-out targets alike, while the goal pairs that tell tasks apart rarely reach
+7 samples), a finding rather than a defect.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation._result import make_result, result_settings
+from btlt_ppl.validation.slip import (
+    LIBRARY,
+    _check_budgets,
+    _check_count,
+    _settle_step,
+    curve_steps,
+    explore,
+    resolve_sizes,
+    target_params,
+)
+from jax.scipy.stats import norm
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from tqdm.auto import tqdm
+
+from btlt_ppl.library import TaskLibrary
+from btlt_ppl.rollout import make_localizer, replay
+
+__all__ = [
+    "CONFIDENCES",
+    "MIN_SAMPLES",
+    "NOVELTY_TESTS",
+    "PAPER_DEFAULT",
+    "SIZES",
+    "TITLE",
+    "describe",
+    "plot",
+    "run",
+]
+
+TITLE = "Novelty test: confidence threshold and minimum samples"
+
+CONFIDENCES = (0.8, 0.9, 0.95, 0.99, 0.999)
+MIN_SAMPLES = (1, 2, 4, 7, 10, 15)
+#: The paper's settings, marked on every heat map.
+PAPER_DEFAULT = {"confidence": 0.95, "min_samples": 7}
+#: The paper's claim "a novel task is recognised": detected in at least this
+#: fraction of held-out runs at the defaults and the final budget.
+DETECTED_RATE = 0.8
+#: At c = 0.8 and m = 1 each of the hundreds of visited pairs exceeds with
+#: probability about 0.2 under H0, so (nearly) every library run must be
+#: falsely flagged; 0.9 leaves room for a run that visits few pairs.
+LOOSEST_FLAG_RATE = 0.9
+#: Claims of the paper recorded in ``claim_holds`` (not gated): at the
+#: defaults, held-out targets are flagged more often than library targets, and
+#: in most runs.
+CLAIMS = ("defaults_detect_more_than_they_falsely_flag", "defaults_detect_most_held_out_runs")
+
+SIZES = {
+    "tiny": {
+        "slip": 0.01,
+        "runs_per_task": 2,
+        "num_steps": 3000,
+        "budgets": [500, 3000],
+        "num_curve_points": 30,
+    },
+    "quick": {
+        "slip": 0.01,
+        "runs_per_task": 8,
+        "num_steps": 10_000,
+        "budgets": [500, 1000, 2000, 5000, 10_000],
+        "num_curve_points": 100,
+    },
+    "paper": {
+        "slip": 0.01,
+        "runs_per_task": 32,
+        "num_steps": 20_000,
+        "budgets": [500, 1000, 2000, 5000, 10_000, 20_000],
+        "num_curve_points": 200,
+    },
+}
+
+_KEY_TAG = 7  # folded into the seed for the exploration keys
+
+
+def _paper_z_flags(localizer, pairs, rewards):
+    """Novelty flags ``[confidence, min_samples, run, step]`` of the paper's per-pair z-test."""
+    cv, nm = jnp.meshgrid(
+        norm.ppf((1 + jnp.asarray(CONFIDENCES)) / 2), jnp.asarray(MIN_SAMPLES), indexing="ij"
+    )
+
+    def one_setting(critical_value, novelty_min_samples):
+        setting = localizer._replace(
+            critical_value=critical_value, novelty_min_samples=novelty_min_samples
+        )
+        return jax.vmap(lambda p, r: replay(setting, p, r).novel)(pairs, rewards)
+
+    flags = jax.vmap(one_setting)(cv.ravel(), nm.ravel())
+    return flags.reshape(len(CONFIDENCES), len(MIN_SAMPLES), *flags.shape[1:])
+
+
+#: Novelty tests, in the order of the ``novelty_test`` dimension: name ->
+#: ``(localizer, pairs, rewards) -> flags[confidence, min_samples, run, step]``.
+#: A new test (a multiplicity correction, a Bayesian novelty hypothesis) is
+#: an added entry.
+NOVELTY_TESTS = {"paper_z": _paper_z_flags}
+
+
+@partial(jax.jit, static_argnames=("world", "num_steps"))
+def _trajectories(keys, params, localizer, world, num_steps):
+    rec = explore(keys, params, localizer, world, num_steps)
+    return rec.pair, rec.reward
+
+
+@partial(jax.jit, static_argnames="test")
+def _flag_metrics(test, localizer, pairs, rewards, budget_index, curve_index):
+    flags = NOVELTY_TESTS[test](localizer, pairs, rewards)
+    ever = jax.lax.cummax(flags.astype(jnp.int8), axis=flags.ndim - 1).astype(bool)
+    t = jnp.arange(flags.shape[-1])
+    first = jnp.min(jnp.where(flags, t, flags.shape[-1]), axis=-1)
+    return {
+        "flagged_at": flags[..., budget_index],
+        "ever_at": ever[..., budget_index],
+        "curve": flags[..., curve_index],
+        "first_flag": jnp.where(first < flags.shape[-1], first + 1.0, jnp.nan),
+        "settled_flag": _settle_step(flags),
+        "monotone_in_confidence": jnp.all(flags[1:] <= flags[:-1]),
+        "monotone_in_min_samples": jnp.all(flags[:, 1:] <= flags[:, :-1]),
+    }
+
+
+def _check_sizes(sizes: dict) -> dict:
+    slip = float(sizes["slip"])
+    if not 0 <= slip < 1:
+        raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
+    out = dict(sizes, slip=slip)
+    for name in ("runs_per_task", "num_steps", "num_curve_points"):
+        out[name] = _check_count(name, sizes[name])
+    out["budgets"] = _check_budgets(sizes["budgets"], out["num_steps"])
+    return out
+
+
+def _leave_one_out(library: TaskLibrary, task: int) -> TaskLibrary:
+    return library.subset([i for i in range(library.num_tasks) if i != task])
+
+
+def _metrics(localizer, pairs, rewards, budget_index, curve_index) -> dict:
+    """Every novelty test's metrics, stacked along a leading ``novelty_test`` axis."""
+    per_test = [
+        jax.device_get(_flag_metrics(test, localizer, pairs, rewards, budget_index, curve_index))
+        for test in NOVELTY_TESTS
+    ]
+    return {k: np.stack([m[k] for m in per_test]) for k in per_test[0]}
+
+
+def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.Dataset:
+    """Run the threshold suite.
+
+    Parameters
+    ----------
+    profile : {"tiny", "quick", "paper"}
+        Sizes from :data:`SIZES`.
+    seed : int
+        Seeds the exploration: run ``j`` (target task ``j mod 14``) uses
+        ``split(fold_in(key(seed), 7), 14 * runs_per_task)[j]``. The library is
+        the shared one of seed 0.
+    progress : bool
+        Show a progress bar over the held-out tasks.
+    **overrides
+        Replace entries of ``SIZES[profile]`` (``slip``, ``runs_per_task``,
+        ``num_steps``, ``budgets``, ``num_curve_points``).
+
+    Returns
+    -------
+    xarray.Dataset
+        A labelled result over ``novelty_test``, ``confidence``,
+        ``min_samples``, ``budget``, ``curve_step``, ``run`` and ``task``
+        (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        For an unknown profile or override, or sizes out of range.
+    """
+    sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
+    _check_count("seed", seed, 0)
+    library = four_corner_library(slip=sizes["slip"], **LIBRARY)
+    num_tasks = library.num_tasks
+    num_runs = num_tasks * sizes["runs_per_task"]
+    targets = np.arange(num_runs) % num_tasks
+    keys = jax.random.split(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), num_runs)
+    params = target_params(library, targets)
+    localizer = make_localizer(library)
+    pairs, rewards = _trajectories(keys, params, localizer, library.world, sizes["num_steps"])
+    budget_index = jnp.asarray(sizes["budgets"]) - 1
+    steps = curve_steps(sizes["num_steps"], sizes["num_curve_points"])
+    curve_index = jnp.asarray(steps) - 1
+
+    in_library = _metrics(localizer, pairs, rewards, budget_index, curve_index)
+    held_parts = []
+    for task in tqdm(
+        range(num_tasks), desc="threshold suite: held-out tasks", disable=not progress
+    ):
+        runs = np.flatnonzero(targets == task)
+        held_parts.append(
+            _metrics(
+                make_localizer(_leave_one_out(library, task)),
+                pairs[runs],
+                rewards[runs],
+                budget_index,
+                curve_index,
+            )
+        )
+    # Reassemble the held-out runs in run order: runs are axis 3 of the
+    # per-run metrics ([test, conf, m, run, ...]); the monotonicity flags
+    # ([test]) must hold for every held-out task.
+    order = np.argsort(
+        np.concatenate([np.flatnonzero(targets == task) for task in range(num_tasks)])
+    )
+    held_out = {
+        k: np.all([p[k] for p in held_parts], axis=0)
+        if k.startswith("monotone")
+        else np.concatenate([p[k] for p in held_parts], axis=3)[:, :, :, order]
+        for k in held_parts[0]
+    }
+
+    first = np.nan_to_num(held_out["first_flag"], nan=np.inf)
+    detected_final = held_out["ever_at"][..., -1]
+    by_task = np.stack(
+        [detected_final[..., targets == task].mean(-1) for task in range(num_tasks)], axis=-1
+    )
+    grid = ("novelty_test", "confidence", "min_samples")
+    data_vars = {
+        "false_novelty_rate": (grid + ("budget",), in_library["flagged_at"].mean(3)),
+        "false_novelty_ever": (grid + ("budget",), in_library["ever_at"].mean(3)),
+        "false_novelty_curve": (grid + ("curve_step",), in_library["curve"].mean(3)),
+        "first_false_novelty": (grid + ("run",), in_library["first_flag"]),
+        "detection_rate": (grid + ("budget",), held_out["flagged_at"].mean(3)),
+        "detection_ever": (grid + ("budget",), held_out["ever_at"].mean(3)),
+        "detection_curve": (grid + ("curve_step",), held_out["curve"].mean(3)),
+        "first_detection": (grid + ("run",), held_out["first_flag"]),
+        "settled_detection": (grid + ("run",), held_out["settled_flag"]),
+        "median_detection_delay": (grid, np.median(first, axis=3)),
+        "detection_ever_by_task": (grid + ("task",), by_task),
+        "target": (("run",), targets),
+    }
+    coords = {
+        "novelty_test": list(NOVELTY_TESTS),
+        "confidence": list(CONFIDENCES),
+        "min_samples": list(MIN_SAMPLES),
+        "budget": sizes["budgets"],
+        "curve_step": steps,
+        "run": np.arange(num_runs),
+        "task": list(library.names),
+    }
+    ds = xr.Dataset(data_vars, coords=coords)
+    default = ds.sel(**PAPER_DEFAULT).isel(budget=-1)
+    no_floor = ds.sel(confidence=PAPER_DEFAULT["confidence"], min_samples=1).isel(budget=-1)
+    loosest = ds.sel(confidence=min(CONFIDENCES), min_samples=min(MIN_SAMPLES)).isel(budget=-1)
+    data_vars["claim_holds"] = (
+        ("claim", "novelty_test"),
+        np.stack(
+            [
+                (default.detection_ever > default.false_novelty_ever).values,
+                (default.detection_ever >= DETECTED_RATE).values,
+            ]
+        ),
+    )
+    coords["claim"] = list(CLAIMS)
+    checks = {
+        "flags_non_increasing_in_confidence": bool(
+            np.all(in_library["monotone_in_confidence"])
+            and np.all(held_out["monotone_in_confidence"])
+        ),
+        "flags_non_increasing_in_min_samples": bool(
+            np.all(in_library["monotone_in_min_samples"])
+            and np.all(held_out["monotone_in_min_samples"])
+        ),
+        "loosest_setting_flags_nearly_every_library_run": bool(
+            np.all(loosest.false_novelty_ever >= LOOSEST_FLAG_RATE)
+        ),
+        "min_samples_7_lowers_false_novelty": bool(
+            np.all(default.false_novelty_ever < no_floor.false_novelty_ever)
+        ),
+    }
+    settings = dict(
+        profile=profile,
+        seed=seed,
+        library=LIBRARY,
+        paper_default=PAPER_DEFAULT,
+        policy="random",
+        target_prior="across_library_prior(tau='moment')",
+        reward_key="pair",
+        likelihood_min_samples=1,
+        num_runs=num_runs,
+        **sizes,
+    )
+    return make_result("thresholds", data_vars, checks, settings, coords)
+
+
+def _heat_map(ax, values: np.ndarray, title: str, fmt: str):
+    image = ax.imshow(values, origin="lower", aspect="auto", cmap="viridis")
+    for (i, j), v in np.ndenumerate(values):
+        ax.text(j, i, format(v, fmt), ha="center", va="center", color="w", fontsize="x-small")
+    i0, j0 = (
+        CONFIDENCES.index(PAPER_DEFAULT["confidence"]),
+        MIN_SAMPLES.index(PAPER_DEFAULT["min_samples"]),
+    )
+    ax.add_patch(Rectangle((j0 - 0.5, i0 - 0.5), 1, 1, fill=False, edgecolor="red", linewidth=2))
+    ax.set_xticks(range(len(MIN_SAMPLES)), MIN_SAMPLES)
+    ax.set_yticks(range(len(CONFIDENCES)), CONFIDENCES)
+    ax.set(xlabel="min_samples", ylabel="confidence", title=title)
+    return image
+
+
+def _plot_heat_maps(one: xr.Dataset, test: str) -> Figure:
+    budget = int(one.budget.values[-1])
+    panels = (
+        (one.false_novelty_ever.isel(budget=-1), f"false novelty by step {budget}", ".2f"),
+        (one.detection_ever.isel(budget=-1), f"detection by step {budget}", ".2f"),
+        (one.median_detection_delay, "median steps to first detection", ".0f"),
+    )
+    fig = Figure(figsize=(15, 4.2), layout="constrained")
+    for ax, (values, title, fmt) in zip(fig.subplots(1, 3), panels):
+        fig.colorbar(
+            _heat_map(ax, values.transpose("confidence", "min_samples").values, title, fmt), ax=ax
+        )
+    fig.suptitle(f"Novelty test {test} (red: the paper's c = 0.95, m = 7)")
+    return fig
+
+
+def _plot_curves(one: xr.Dataset, test: str) -> Figure:
+    fig = Figure(figsize=(12, 7.5), layout="constrained")
+    axes = fig.subplots(2, 2, sharex=True, sharey=True)
+    steps = one.curve_step.values
+    for row, (name, label) in enumerate(
+        (("false_novelty_curve", "false novelty"), ("detection_curve", "detection"))
+    ):
+        by_c = one[name].sel(min_samples=PAPER_DEFAULT["min_samples"])
+        for c in one.confidence.values:
+            axes[row, 0].plot(steps, by_c.sel(confidence=c).values, label=f"c = {c:g}")
+        by_m = one[name].sel(confidence=PAPER_DEFAULT["confidence"])
+        for m in one.min_samples.values:
+            axes[row, 1].plot(steps, by_m.sel(min_samples=m).values, label=f"m = {m}")
+        axes[row, 0].set(
+            ylabel=f"{label} rate (flagged now)",
+            title=f"{label}, m = {PAPER_DEFAULT['min_samples']}",
+        )
+        axes[row, 1].set(title=f"{label}, c = {PAPER_DEFAULT['confidence']}")
+    for ax in axes.ravel():
+        ax.set(xscale="log", ylim=(-0.02, 1.02))
+        ax.legend(fontsize="small")
+    for ax in axes[1]:
+        ax.set_xlabel("world steps")
+    fig.suptitle(f"Novelty test {test} over time")
+    return fig
+
+
+def plot(result: xr.Dataset) -> dict[str, Figure]:
+    """Heat maps (defaults marked) and rates over time, per novelty test, from a (saved) result."""
+    figures = {}
+    for test in result.novelty_test.values:
+        one = result.sel(novelty_test=test)
+        figures[f"heat_maps_{test}"] = _plot_heat_maps(one, str(test))
+        figures[f"over_time_{test}"] = _plot_curves(one, str(test))
+    return figures
+
+
+def describe(result: xr.Dataset) -> str:
+    """A short paragraph of what the numbers show."""
+    settings = result_settings(result)
+    budget = int(result.budget.values[-1])
+    text = []
+    for test in result.novelty_test.values:
+        one = result.sel(novelty_test=test).isel(budget=-1)
+        d = one.sel(**PAPER_DEFAULT)
+        loose = one.sel(confidence=min(CONFIDENCES), min_samples=min(MIN_SAMPLES))
+        strict = one.sel(confidence=max(CONFIDENCES), min_samples=max(MIN_SAMPLES))
+        holds = result.claim_holds.sel(novelty_test=test)
+        verdict = (
+            "The test discriminates at the defaults."
+            if bool(holds.sel(claim="defaults_detect_more_than_they_falsely_flag"))
+            else "At the defaults the test does not discriminate: held-out targets are flagged no more "
+            "often than library targets."
+        )
+        text.append(
+            f"{test} at slip {settings['slip']:g}, {settings['num_runs']} runs of {budget} random steps: at the "
+            f"paper's c = 0.95, m = 7, {float(d.false_novelty_ever):.0%} of library targets are flagged novel at "
+            f"least once ({float(d.false_novelty_rate):.0%} at the end) and {float(d.detection_ever):.0%} of "
+            f"held-out targets are detected (median first detection {float(d.median_detection_delay):.0f} steps). "
+            f"The loosest setting (c = {min(CONFIDENCES)}, m = {min(MIN_SAMPLES)}) falsely flags "
+            f"{float(loose.false_novelty_ever):.0%}; the strictest (c = {max(CONFIDENCES)}, m = {max(MIN_SAMPLES)}) "
+            f"detects {float(strict.detection_ever):.0%}. {verdict}"
+        )
+    return "<p>" + "</p>\n<p>".join(text) + "</p>"
