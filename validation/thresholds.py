@@ -345,7 +345,9 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
 def _heat_map(ax, values: np.ndarray, title: str, fmt: str):
     image = ax.imshow(values, origin="lower", aspect="auto", cmap="viridis")
     for (i, j), v in np.ndenumerate(values):
-        ax.text(j, i, format(v, fmt), ha="center", va="center", color="w", fontsize="x-small")
+        # A median delay is inf when most runs are never flagged: no colour, so say so in black.
+        label, color = (format(v, fmt), "w") if np.isfinite(v) else ("never", "k")
+        ax.text(j, i, label, ha="center", va="center", color=color, fontsize="x-small")
     i0, j0 = (
         CONFIDENCES.index(PAPER_DEFAULT["confidence"]),
         MIN_SAMPLES.index(PAPER_DEFAULT["min_samples"]),
