@@ -1,0 +1,436 @@
+r"""Chunked sweeps, run in-process or as Dask tasks, resumable from disk (issue 9).
+
+A *sweep* is a grid of settings times :math:`N` replications. It is split into
+chunks of ``chunk_size`` replications of one setting; each chunk is one call of
+the sweep's ``chunk_fn`` (one jitted, vmapped kernel of about 100 ms or more,
+so that scheduler overhead stays small) that returns an
+:class:`xarray.Dataset` over the dimension ``replication``. The chunks are
+merged, in chunk order, into one Dataset over ``replication`` (and the
+sweep's ``setting_dim``).
+
+Reproducibility. Replication :math:`j` of seed :math:`s` uses the key
+
+.. math::
+
+    k_j = \mathrm{fold\_in}(\mathrm{key}(s), j)
+
+(:func:`replication_keys`), which depends on neither the chunking, nor the
+number of workers, nor the order in which chunks finish. The last chunk is
+padded to ``chunk_size`` with replications past :math:`N`, computed and
+dropped, so every chunk of a sweep has one shape and a worker compiles the
+kernel once; with per-replication keys and a vmapped kernel, whose
+replications do not interact, the merged result is bit-identical whatever the
+executor, the number of workers and (for the kernels tested) the chunk size.
+
+Executors. ``client=None`` runs the chunks one after the other in this
+process (the default: no cluster, no Dask import). A
+:class:`distributed.Client` (:func:`dask_client`, from a scheduler address or
+a :func:`local_cluster` of single-threaded worker processes) runs each chunk
+as a Dask task. The JAX pitfalls are avoided: workers are spawned, never
+forked after JAX is imported; each runs one thread with XLA's multi-threaded
+Eigen off, so the workers of a machine do not fight over its cores; the
+driver's float64 setting is applied in every worker before its first
+chunk; and ``chunk_fn`` must be an importable module-level function (or a
+:func:`functools.partial` of one), pickled by reference, so its ``jit`` cache
+survives from chunk to chunk: one compilation per worker.
+
+Fault tolerance and resume. A worker killed in mid-run is restarted by its
+nanny and Dask re-runs its chunks; since a chunk's result is a function of its
+replications alone, the merged result is unchanged. With ``store``, every chunk
+is written to ``store/<sweep>/<index>.nc`` (atomically: a temporary file, then
+a rename) by the driver as soon as it arrives, beside ``plan.json``, the
+sweep's plan; ``resume=True`` reloads every readable chunk of the same plan
+instead of recomputing it, so a crashed or interrupted driver loses at most
+the chunks in flight.
+
+Dask is an optional dependency (``pip install btlt-ppl[dask]``); only
+:func:`local_cluster` and :func:`dask_client` import it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Hashable, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import numpy as np
+import xarray as xr
+
+__all__ = [
+    "Chunk",
+    "Sweep",
+    "SweepRunner",
+    "WORKER_ENV",
+    "dask_client",
+    "local_cluster",
+    "plan_chunks",
+    "replication_keys",
+    "run_sweep",
+]
+
+#: Environment of spawned workers: one XLA thread (a worker is one core).
+WORKER_ENV = {
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "OMP_NUM_THREADS": "1",
+}
+_ENGINE = "h5netcdf"
+_PLAN = "plan.json"
+
+
+class Sweep(NamedTuple):
+    """A sweep: ``chunk_fn`` over ``settings`` times ``num_replications`` replications.
+
+    Attributes
+    ----------
+    name : str
+        Names the sweep's folder in the chunk store (letters, digits, ``_-.``).
+    chunk_fn : callable
+        ``chunk_fn(setting, replications, seed) -> xarray.Dataset`` whose
+        variables have a leading dimension ``replication`` of
+        ``len(replications)``; ``replications`` is an int64 array of global
+        replication indices, to be turned into keys with
+        :func:`replication_keys`. Must be picklable by reference for Dask (a
+        module-level function or a ``functools.partial`` of one).
+    num_replications : int
+        :math:`N` per setting.
+    chunk_size : int
+        Replications per chunk.
+    seed : int
+        The root seed :math:`s`.
+    settings : sequence of hashable, optional
+        Values passed to ``chunk_fn`` as ``setting``; ``None`` (default) is one
+        setting, ``None``, and no setting dimension.
+    setting_dim : str
+        Dimension (with ``settings`` as coordinate) along which the settings'
+        results are concatenated.
+    config : dict, optional
+        JSON-serialisable configuration of ``chunk_fn`` (sizes, priors, ...),
+        recorded in the plan so that a resume with a different configuration
+        is refused.
+    """
+
+    name: str
+    chunk_fn: Callable
+    num_replications: int
+    chunk_size: int
+    seed: int = 0
+    settings: Sequence[Hashable] | None = None
+    setting_dim: str = "setting"
+    config: dict | None = None
+
+
+class Chunk(NamedTuple):
+    """One chunk: ``chunk_size`` replications ``start, start + 1, ...`` of ``settings[setting]``.
+
+    ``num_valid`` of them (fewer only in the last chunk of a setting) are
+    kept; the rest pad the chunk to its common shape.
+    """
+
+    index: int
+    setting: int
+    start: int
+    num_valid: int
+
+
+def _check_int(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    return int(value)
+
+
+def _check_sweep(sweep: Sweep) -> None:
+    if not isinstance(sweep, Sweep):
+        raise TypeError(f"sweep must be a Sweep; got {type(sweep).__name__}")
+    if not sweep.name or not all(c.isalnum() or c in "_-." for c in sweep.name) or sweep.name[0] == ".":
+        raise ValueError(f"sweep name must be non-empty letters, digits and _-. (not a leading .); got {sweep.name!r}")
+    if not callable(sweep.chunk_fn):
+        raise TypeError(f"chunk_fn must be callable; got {type(sweep.chunk_fn).__name__}")
+    _check_int("num_replications", sweep.num_replications, 1)
+    _check_int("chunk_size", sweep.chunk_size, 1)
+    _check_int("seed", sweep.seed, 0)
+    if sweep.settings is not None and len(sweep.settings) == 0:
+        raise ValueError("settings must be None or a non-empty sequence")
+
+
+def plan_chunks(num_replications: int, chunk_size: int, num_settings: int = 1) -> tuple[Chunk, ...]:
+    r"""The chunks of a sweep, setting-major: :math:`\lceil N / \text{chunk\_size} \rceil` per setting.
+
+    Raises
+    ------
+    ValueError
+        When a size is not an integer >= 1.
+    """
+    n = _check_int("num_replications", num_replications, 1)
+    size = _check_int("chunk_size", chunk_size, 1)
+    num_settings = _check_int("num_settings", num_settings, 1)
+    starts = range(0, n, size)
+    return tuple(
+        Chunk(index=s * len(starts) + c, setting=s, start=start, num_valid=min(size, n - start))
+        for s in range(num_settings)
+        for c, start in enumerate(starts)
+    )
+
+
+def replication_keys(seed, replications):
+    r"""Keys :math:`k_j = \mathrm{fold\_in}(\mathrm{key}(s), j)` of global replication indices ``replications``.
+
+    Jittable. A replication's key is a function of the seed and its own index
+    only, so no chunking of the replications changes it.
+    """
+    root = jax.random.key(seed)
+    return jax.vmap(lambda j: jax.random.fold_in(root, j))(replications)
+
+
+def _replications(chunk: Chunk, chunk_size: int) -> np.ndarray:
+    return np.arange(chunk.start, chunk.start + chunk_size, dtype=np.int64)
+
+
+def _compute(sweep: Sweep, chunk: Chunk) -> xr.Dataset:
+    setting = None if sweep.settings is None else sweep.settings[chunk.setting]
+    replications = _replications(chunk, sweep.chunk_size)
+    ds = sweep.chunk_fn(setting, replications, sweep.seed)
+    if not isinstance(ds, xr.Dataset) or ds.sizes.get("replication") != sweep.chunk_size:
+        raise ValueError(
+            f"chunk_fn of sweep {sweep.name!r} must return a Dataset with dimension replication of "
+            f"length {sweep.chunk_size}; got {type(ds).__name__} with sizes {dict(getattr(ds, 'sizes', {}))}"
+        )
+    return ds.isel(replication=slice(0, chunk.num_valid)).assign_coords(
+        replication=replications[: chunk.num_valid]
+    )
+
+
+def _compute_on_worker(sweep: Sweep, chunk: Chunk, x64: bool) -> xr.Dataset:
+    # A worker process starts in JAX's default precision; give it the driver's.
+    jax.config.update("jax_enable_x64", x64)
+    return _compute(sweep, chunk)
+
+
+def _plan(sweep: Sweep) -> dict:
+    fn = sweep.chunk_fn
+    base = getattr(fn, "func", fn)
+    return {
+        "name": sweep.name,
+        "chunk_fn": f"{getattr(base, '__module__', '')}.{getattr(base, '__qualname__', repr(base))}",
+        "num_replications": int(sweep.num_replications),
+        "chunk_size": int(sweep.chunk_size),
+        "seed": int(sweep.seed),
+        "settings": None if sweep.settings is None else [str(s) for s in sweep.settings],
+        "config": json.loads(json.dumps(sweep.config or {}, sort_keys=True, default=str)),
+    }
+
+
+def _chunk_path(folder: Path, chunk: Chunk) -> Path:
+    return folder / f"{chunk.index:06d}.nc"
+
+
+def _prepare_store(store, sweep: Sweep, resume: bool) -> Path | None:
+    """The sweep's chunk folder; emptied unless ``resume`` finds the same plan there."""
+    if store is None:
+        if resume:
+            raise ValueError("resume=True needs a store folder to resume from")
+        return None
+    folder = Path(store) / sweep.name
+    plan = _plan(sweep)
+    plan_file = folder / _PLAN
+    if resume and plan_file.exists():
+        old = json.loads(plan_file.read_text())
+        if old != plan:
+            changed = sorted(k for k in plan if old.get(k) != plan[k])
+            raise ValueError(
+                f"cannot resume sweep {sweep.name!r} from {folder}: its plan differs in {changed}; "
+                "run without resume to start it afresh"
+            )
+        return folder
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    plan_file.write_text(json.dumps(plan, indent=1, sort_keys=True))
+    return folder
+
+
+def _load_chunk(path: Path) -> xr.Dataset | None:
+    """A stored chunk, or ``None`` when it is missing or unreadable (then it is recomputed)."""
+    if not path.exists():
+        return None
+    try:
+        return xr.load_dataset(path, engine=_ENGINE)
+    except (OSError, ValueError):
+        return None
+
+
+def _save_chunk(ds: xr.Dataset, path: Path) -> xr.Dataset:
+    """Write ``ds`` atomically and return what a resumed run would read back."""
+    tmp = path.with_name(path.name + ".tmp")
+    ds.to_netcdf(tmp, engine=_ENGINE)
+    os.replace(tmp, path)
+    return xr.load_dataset(path, engine=_ENGINE)
+
+
+def _merge(sweep: Sweep, chunks: tuple[Chunk, ...], results: dict[int, xr.Dataset]) -> xr.Dataset:
+    per_setting = []
+    for s in range(1 if sweep.settings is None else len(sweep.settings)):
+        parts = [results[c.index] for c in chunks if c.setting == s]
+        per_setting.append(xr.concat(parts, dim="replication") if len(parts) > 1 else parts[0])
+    if sweep.settings is None:
+        return per_setting[0]
+    return xr.concat(per_setting, dim=sweep.setting_dim).assign_coords({sweep.setting_dim: list(sweep.settings)})
+
+
+def run_sweep(sweep: Sweep, client=None, store=None, resume: bool = False, progress: bool = False) -> xr.Dataset:
+    """Run every chunk of ``sweep`` and merge the results in chunk order.
+
+    Parameters
+    ----------
+    sweep : Sweep
+        What to run.
+    client : distributed.Client, optional
+        Run the chunks as Dask tasks on its cluster; ``None`` (default) runs
+        them in this process, in order.
+    store : path, optional
+        Chunk store: each chunk is written to ``store/<sweep.name>/<index>.nc``
+        as it arrives. Without ``resume`` the sweep's folder is emptied first.
+    resume : bool
+        Reuse the readable chunks of ``store`` written under the same plan
+        (name, chunk function, sizes, seed, settings, config); compute only
+        the others.
+    progress : bool
+        Show a progress bar over the chunks.
+
+    Returns
+    -------
+    xarray.Dataset
+        The chunks concatenated over ``replication`` (coordinate
+        ``0 .. N - 1``), then, with ``settings``, over ``setting_dim``. With a
+        store, every chunk is the one read back from its file, so a fresh and a
+        resumed run return identical Datasets.
+
+    Raises
+    ------
+    ValueError
+        For a malformed sweep, ``resume`` without ``store``, a resume whose
+        plan differs from the stored one, or a chunk of the wrong shape.
+    TypeError
+        When ``sweep`` is not a :class:`Sweep`.
+    """
+    from tqdm.auto import tqdm
+
+    _check_sweep(sweep)
+    num_settings = 1 if sweep.settings is None else len(sweep.settings)
+    chunks = plan_chunks(sweep.num_replications, sweep.chunk_size, num_settings)
+    folder = _prepare_store(store, sweep, resume)
+    results = {}
+    if folder is not None and resume:
+        for chunk in chunks:
+            ds = _load_chunk(_chunk_path(folder, chunk))
+            if ds is not None:
+                results[chunk.index] = ds
+    todo = [c for c in chunks if c.index not in results]
+
+    def finish(chunk, ds):
+        results[chunk.index] = ds if folder is None else _save_chunk(ds, _chunk_path(folder, chunk))
+        bar.update()
+
+    with tqdm(total=len(chunks), initial=len(results), desc=sweep.name, disable=not progress) as bar:
+        if client is None:
+            for chunk in todo:
+                finish(chunk, _compute(sweep, chunk))
+        else:
+            _run_on_client(client, sweep, todo, finish)
+    return _merge(sweep, chunks, results)
+
+
+def _run_on_client(client, sweep: Sweep, todo: list[Chunk], finish) -> None:
+    from distributed import as_completed
+
+    x64 = bool(jax.config.jax_enable_x64)
+    token = hashlib.sha1(json.dumps(_plan(sweep), sort_keys=True).encode()).hexdigest()[:12]
+    futures = {
+        client.submit(
+            _compute_on_worker, sweep, chunk, x64, key=f"btlt-{sweep.name}-{token}-{chunk.index}", pure=False
+        ): chunk
+        for chunk in todo
+    }
+    try:
+        for future in as_completed(futures):
+            finish(futures[future], future.result())
+            future.release()
+    finally:
+        # On an error or Ctrl-C, do not leave the cluster computing chunks nobody collects.
+        client.cancel([f for f in futures if not f.done()])
+
+
+def local_cluster(n_workers: int, env: dict | None = None, **kwargs):
+    """A ``LocalCluster`` of ``n_workers`` spawned, single-threaded worker processes on loopback.
+
+    Each worker runs under a nanny (which restarts it when it dies) with
+    :data:`WORKER_ENV` plus ``env``; ``kwargs`` go to
+    :class:`distributed.LocalCluster`.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    _check_int("n_workers", n_workers, 1)
+    # Forking a process that has imported JAX can deadlock XLA's threads: spawn.
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        return LocalCluster(
+            n_workers=int(n_workers),
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            env={**WORKER_ENV, **(env or {})},
+            **kwargs,
+        )
+
+
+@contextmanager
+def dask_client(scheduler: str | None = None, local_workers: int | None = None, env: dict | None = None):
+    """Yield a ``distributed.Client``, or ``None`` for in-process runs; close what it started.
+
+    ``scheduler`` connects to a running scheduler (``"tcp://host:8786"``);
+    ``local_workers`` starts a :func:`local_cluster` of that many workers
+    (``env`` adds to their environment); neither yields ``None``.
+
+    Raises
+    ------
+    ValueError
+        When both are given.
+    ImportError
+        When Dask is not installed (``pip install btlt-ppl[dask]``).
+    """
+    if scheduler is not None and local_workers is not None:
+        raise ValueError("give scheduler or local_workers, not both")
+    if scheduler is None and local_workers is None:
+        yield None
+        return
+    try:
+        from distributed import Client
+    except ImportError as err:
+        raise ImportError("Dask is an optional extra: pip install 'btlt-ppl[dask]'") from err
+    if scheduler is not None:
+        with Client(scheduler) as client:
+            yield client
+        return
+    with local_cluster(local_workers, env=env) as cluster, Client(cluster) as client:
+        yield client
+
+
+class SweepRunner(NamedTuple):
+    """How a suite runs its sweeps: ``runner(sweep) -> Dataset`` (:func:`run_sweep` with these options).
+
+    The default runs in-process, keeps nothing on disk and shows no progress.
+    """
+
+    client: object = None
+    store: Path | None = None
+    resume: bool = False
+    progress: bool = False
+
+    def __call__(self, sweep: Sweep) -> xr.Dataset:
+        return run_sweep(sweep, self.client, self.store, self.resume, self.progress)

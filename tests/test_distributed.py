@@ -1,0 +1,241 @@
+"""Chunked sweeps: in-process, on a 2-worker LocalCluster, with a killed worker, and resumed.
+
+Every comparison is ``xarray.testing.assert_identical``: the runner promises
+bit-identical results, so there is no tolerance.
+
+The test sweep is an exact-SBC-like kernel (normal-gamma data, conjugate
+posterior, ranks of the truth among posterior draws) over two prior
+strengths. It lives in this module, which the spawned workers import through
+``PYTHONPATH``; ``log`` makes every completed chunk append its index to a file,
+which counts computations across processes.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import xarray as xr
+
+from btlt_ppl.distributed import (
+    Chunk,
+    Sweep,
+    SweepRunner,
+    dask_client,
+    plan_chunks,
+    replication_keys,
+    run_sweep,
+)
+from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+
+TESTS = Path(__file__).resolve().parent
+NUM_OBS, NUM_DRAWS = 5, 19
+NUM_REPLICATIONS = 24
+#: Bounds every wait on the cluster: a spawned worker imports JAX in a few seconds.
+TIMEOUT = 60
+
+
+@partial(jax.jit, static_argnames=("num_obs", "num_draws"))
+def _ranks(keys, tau, num_obs, num_draws):
+    prior = NormalGamma(0.0, tau, 3.0, 2.0)
+
+    def one(key):
+        key_lambda, key_mean, key_obs, key_post = jax.random.split(key, 4)
+        precision = jax.random.gamma(key_lambda, prior.alpha) / prior.beta
+        mean = prior.theta + jax.random.normal(key_mean) / jnp.sqrt(prior.tau * precision)
+        rewards = mean + jax.random.normal(key_obs, (num_obs,)) / jnp.sqrt(precision)
+        post = posterior(prior, reward_stats(rewards))
+        key_l, key_m = jax.random.split(key_post)
+        lam = jax.random.gamma(key_l, post.alpha, (num_draws,)) / post.beta
+        m = post.theta + jax.random.normal(key_m, (num_draws,)) / jnp.sqrt(post.tau * lam)
+        return jnp.sum(m < mean), post.theta
+
+    return jax.vmap(one)(keys)
+
+
+def sbc_chunk(tau, replications, seed, log=None, delay=0.0):
+    """Ranks of M and the posterior mean per replication; log the chunk once computed."""
+    rank, theta = _ranks(replication_keys(seed, jnp.asarray(replications)), tau, NUM_OBS, NUM_DRAWS)
+    time.sleep(delay)
+    if log is not None:
+        with open(log, "a") as f:
+            f.write(f"{tau} {int(replications[0])}\n")
+    return xr.Dataset({"rank": ("replication", np.asarray(rank)), "theta": ("replication", np.asarray(theta))},
+                      attrs={"num_draws": NUM_DRAWS})
+
+
+def make_sweep(chunk_size=8, num_replications=NUM_REPLICATIONS, log=None, delay=0.0, seed=3):
+    return Sweep(
+        name="sbc_test",
+        chunk_fn=partial(sbc_chunk, log=log, delay=delay),
+        num_replications=num_replications,
+        chunk_size=chunk_size,
+        seed=seed,
+        settings=(0.5, 2.0),
+        setting_dim="tau",
+        config={"num_obs": NUM_OBS, "num_draws": NUM_DRAWS},
+    )
+
+
+def logged(log: Path) -> list[str]:
+    return log.read_text().splitlines() if log.exists() else []
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return run_sweep(make_sweep(chunk_size=NUM_REPLICATIONS))
+
+
+@pytest.fixture(scope="module")
+def client():
+    path = os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])
+    with dask_client(local_workers=2, env={"PYTHONPATH": path}) as client:
+        client.wait_for_workers(2, timeout=TIMEOUT)
+        yield client
+
+
+def test_plan_chunks_covers_every_replication_once_and_pads_only_the_last():
+    chunks = plan_chunks(10, 4, num_settings=2)
+    assert [c.index for c in chunks] == list(range(6))
+    assert [(c.setting, c.start, c.num_valid) for c in chunks[:3]] == [(0, 0, 4), (0, 4, 4), (0, 8, 2)]
+    assert chunks[3] == Chunk(index=3, setting=1, start=0, num_valid=4)
+
+
+def test_replication_key_depends_only_on_the_seed_and_its_index():
+    whole = jax.random.key_data(replication_keys(3, jnp.arange(10)))
+    part = jax.random.key_data(replication_keys(3, jnp.arange(6, 10)))
+    np.testing.assert_array_equal(whole[6:], part)
+    assert not np.array_equal(whole, jax.random.key_data(replication_keys(4, jnp.arange(10))))
+
+
+def test_merged_result_is_labelled_by_replication_and_setting(reference):
+    assert reference.sizes == {"tau": 2, "replication": NUM_REPLICATIONS}
+    np.testing.assert_array_equal(reference.replication, np.arange(NUM_REPLICATIONS))
+    assert list(reference.tau.values) == [0.5, 2.0]
+    assert reference.attrs == {"num_draws": NUM_DRAWS}
+    # Not a constant: the settings and replications really differ.
+    assert reference.theta.std() > 0 and not np.array_equal(reference.theta[0], reference.theta[1])
+
+
+@pytest.mark.parametrize("chunk_size", [5, 8])
+def test_result_is_identical_whatever_the_chunking(reference, chunk_size):
+    xr.testing.assert_identical(run_sweep(make_sweep(chunk_size=chunk_size)), reference)
+
+
+def test_stored_result_is_identical_to_the_in_memory_one(reference, tmp_path):
+    xr.testing.assert_identical(run_sweep(make_sweep(chunk_size=8), store=tmp_path), reference)
+    assert sorted(p.name for p in (tmp_path / "sbc_test").iterdir()) == [f"{i:06d}.nc" for i in range(6)] + [
+        "plan.json"
+    ]
+
+
+def test_local_cluster_of_two_workers_equals_in_process_run(client, reference, tmp_path):
+    log = tmp_path / "log"
+    result = run_sweep(make_sweep(log=log), client=client, store=tmp_path / "chunks")
+    xr.testing.assert_identical(result, reference)
+    assert sorted(logged(log)) == sorted(set(logged(log))) and len(logged(log)) == 6
+    assert len(set(client.run(os.getpid).values())) == 2
+
+
+def test_killed_worker_is_replaced_and_the_result_is_unchanged(client, reference, tmp_path):
+    log = tmp_path / "log"
+    sweep = make_sweep(chunk_size=4, log=log, delay=0.25)
+    box = {}
+    thread = threading.Thread(target=lambda: box.update(result=run_sweep(sweep, client=client)))
+    thread.start()
+    deadline = time.monotonic() + TIMEOUT
+    while len(logged(log)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    victim = next(iter(client.run(os.getpid).values()))
+    os.kill(victim, signal.SIGKILL)
+    thread.join(TIMEOUT)
+    assert not thread.is_alive(), "the sweep did not finish after a worker was killed"
+    xr.testing.assert_identical(box["result"], reference)
+    assert len(logged(log)) < 2 * 12, "killed worker: far more recomputation than the chunks it held"
+    client.wait_for_workers(2, timeout=TIMEOUT)
+    assert victim not in client.run(os.getpid).values()
+
+
+_DRIVER = """
+import sys
+sys.path.insert(0, {tests!r})
+import jax
+jax.config.update("jax_enable_x64", True)
+from test_distributed import make_sweep
+from btlt_ppl.distributed import run_sweep
+run_sweep(make_sweep(chunk_size=4, log={log!r}, delay=0.3), store={store!r})
+"""
+
+
+def test_killed_driver_resumes_without_recomputing_a_stored_chunk(reference, tmp_path):
+    log, store = tmp_path / "log", tmp_path / "chunks"
+    script = _DRIVER.format(tests=str(TESTS), log=str(log), store=str(store))
+    driver = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.monotonic() + TIMEOUT
+    while len(list((store / "sbc_test").glob("*.nc"))) < 3 and time.monotonic() < deadline:
+        assert driver.poll() is None, "the driver ended before it could be interrupted"
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGKILL)
+    driver.wait(TIMEOUT)
+    stored = {p.name for p in (store / "sbc_test").glob("*.nc")}
+    before = logged(log)
+    assert 3 <= len(stored) < 12
+
+    result = run_sweep(make_sweep(chunk_size=4, log=log), store=store, resume=True)
+    xr.testing.assert_identical(result, reference)
+    resumed = logged(log)[len(before):]
+    assert len(resumed) == 12 - len(stored), "resume recomputed a stored chunk or skipped a missing one"
+    # At most the chunk in flight when the driver died is computed twice.
+    assert len(set(before) & set(resumed)) <= 1
+    assert len(set(before) | set(resumed)) == 12
+
+
+def test_resume_refuses_a_different_plan(tmp_path):
+    run_sweep(make_sweep(num_replications=8), store=tmp_path)
+    with pytest.raises(ValueError, match="plan differs in \\['seed'\\]"):
+        run_sweep(make_sweep(num_replications=8, seed=4), store=tmp_path, resume=True)
+
+
+def test_unreadable_chunk_is_recomputed_on_resume(reference, tmp_path):
+    log = tmp_path / "log"
+    run_sweep(make_sweep(chunk_size=8), store=tmp_path / "s")
+    (tmp_path / "s" / "sbc_test" / "000001.nc").write_bytes(b"truncated")
+    result = SweepRunner(store=tmp_path / "s", resume=True)(make_sweep(chunk_size=8, log=log))
+    xr.testing.assert_identical(result, reference)
+    assert logged(log) == ["0.5 8"]
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "match"),
+    [
+        (dict(num_replications=0), ValueError, "num_replications must be an integer >= 1"),
+        (dict(chunk_size=2.5), ValueError, "chunk_size must be an integer >= 1"),
+        (dict(name="../x"), ValueError, "sweep name"),
+        (dict(settings=()), ValueError, "settings must be None or a non-empty"),
+        (dict(chunk_fn=3), TypeError, "chunk_fn must be callable"),
+    ],
+)
+def test_bad_sweeps_are_rejected_before_any_chunk_runs(change, error, match):
+    with pytest.raises(error, match=match):
+        run_sweep(make_sweep()._replace(**change))
+
+
+def test_resume_without_a_store_and_two_executors_are_rejected():
+    with pytest.raises(ValueError, match="needs a store"):
+        run_sweep(make_sweep(), resume=True)
+    with pytest.raises(ValueError, match="not both"), dask_client("tcp://127.0.0.1:1", 2):
+        pass
+
+
+def test_chunk_of_the_wrong_length_is_reported():
+    sweep = make_sweep()._replace(chunk_fn=lambda s, r, seed: xr.Dataset({"x": ("replication", np.zeros(3))}))
+    with pytest.raises(ValueError, match="replication of length 8"):
+        run_sweep(sweep)
