@@ -13,6 +13,7 @@ File format (netCDF4 through h5netcdf, ``format = "btlt_ppl.TaskLibrary"``,
 variable                  dims                     meaning
 ========================  =======================  ==================================
 theta, tau, alpha, beta   task, state, action      normal-gamma posterior per pair
+                          [, outcome]              (per transition key, see below)
 q_values                  task, state, action      Q* of each task
 counts                    task                     how often each task has been met
 slip                      (scalar)                 the world's slip, shared by all tasks
@@ -21,8 +22,11 @@ goal_active               task, goal               which goal cells pay in each 
 ========================  =======================  ==================================
 
 Attributes hold the grid (``width``, ``height``, ``goals`` and ``absorbing`` as
-JSON), the task ``names`` (JSON) and ``samples_per_pair``. Writes are atomic
-(a temporary file in the same folder, then :func:`os.replace`).
+JSON), the task ``names`` (JSON), ``samples_per_pair`` and ``reward_key``
+(:mod:`btlt_ppl.keys`: ``"pair"``, or ``"transition"``, whose posteriors gain
+the ``outcome`` dimension of the canonical outcome :math:`k^*`; a file without
+the attribute is pair-keyed). Writes are atomic (a temporary file in the same
+folder, then :func:`os.replace`).
 """
 
 from __future__ import annotations
@@ -40,13 +44,22 @@ import xarray as xr
 
 from btlt_ppl._checks import check_positive
 from btlt_ppl.agents import value_iteration
+from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import EnvParams, EnvState, GridWorld
 from btlt_ppl.envs.suites import TaskSuite
-from btlt_ppl.envs.exact import reward_outcomes
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, merge_stats, posterior
+from btlt_ppl.keys import check_reward_key, key_shape, merge_outcomes
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
 from btlt_ppl.priors import subjective_prior, task_frequency_log_prior
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "TaskLibrary", "build_library", "sample_pair_rewards", "sample_pair_stats"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "TaskLibrary",
+    "build_library",
+    "sample_outcome_stats",
+    "sample_pair_rewards",
+    "sample_pair_stats",
+]
 
 FORMAT = "btlt_ppl.TaskLibrary"
 FORMAT_VERSION = 1
@@ -54,8 +67,10 @@ FORMAT_VERSION = 1
 #: The subjective prior of every library pair before its samples: one
 #: pseudo-reward at 0 for the mean and a weak gamma on the precision whose
 #: E[S^2] = beta/(alpha-1) = 0.01 keeps deterministic pairs (walls, turns)
-#: proper, with a reward sd of order 0.1/sqrt(n) after n samples.
-DEFAULT_LIBRARY_PRIOR = dict(theta=0.0, tau=1.0, alpha=2.0, beta=0.01)
+#: proper, with a reward sd of order 0.1/sqrt(n) after n samples. Under
+#: transition keys every wall and turn key is deterministic, so this floor is
+#: what their BTLT t-likelihood rests on (:mod:`btlt_ppl.keys`).
+DEFAULT_LIBRARY_PRIOR = {"theta": 0.0, "tau": 1.0, "alpha": 2.0, "beta": 0.01}
 
 
 def _as_numpy(tree):
@@ -73,7 +88,8 @@ class TaskLibrary:
     tasks : EnvParams
         The tasks' reward parameters, stacked with a leading task axis.
     posterior : NormalGamma
-        Per-task, per-pair normal-gamma posteriors, shape ``[n_tasks, S, A]``.
+        Per-task, per-key normal-gamma posteriors, shape ``[n_tasks, S, A]``
+        (``reward_key="pair"``) or ``[n_tasks, S, A, K]`` (``"transition"``).
     q_values : array
         Per-task Q-values, ``[n_tasks, S, A]``.
     names : tuple of str
@@ -82,6 +98,8 @@ class TaskLibrary:
         How often each task has been met (for the task-frequency prior).
     samples_per_pair : int
         The reward samples per pair behind ``posterior`` (0 when unknown).
+    reward_key : {"pair", "transition"}
+        What the posteriors are conditioned on (:mod:`btlt_ppl.keys`).
     """
 
     world: GridWorld
@@ -91,6 +109,7 @@ class TaskLibrary:
     names: tuple[str, ...]
     counts: np.ndarray = field(default=None)
     samples_per_pair: int = 0
+    reward_key: str = "pair"
 
     def __post_init__(self):
         tasks = _as_numpy(self.tasks)
@@ -98,10 +117,12 @@ class TaskLibrary:
         q = np.asarray(self.q_values)
         n = len(self.names)
         shape = (n, self.world.num_states, self.world.num_actions)
+        post_shape = (n, *key_shape(self.world, self.reward_key))
         for name, value in zip(("theta", "tau", "alpha", "beta"), post):
-            if value.shape != shape:
+            if value.shape != post_shape:
                 raise ValueError(
-                    f"posterior.{name} must have shape [n_tasks, S, A] = {shape}; got {value.shape}"
+                    f"posterior.{name} must have shape [n_tasks, *key_shape] = {post_shape} "
+                    f"for reward_key={self.reward_key!r}; got {value.shape}"
                 )
         post.validate()
         if q.shape != shape:
@@ -145,10 +166,10 @@ class TaskLibrary:
         """Task-frequency log prior (:func:`btlt_ppl.priors.task_frequency_log_prior`)."""
         return task_frequency_log_prior(self.counts, concentration)
 
-    def subset(self, indices) -> "TaskLibrary":
+    def subset(self, indices) -> TaskLibrary:
         """The library restricted to ``indices`` (e.g. leave one task out)."""
         idx = np.asarray(indices, dtype=int)
-        pick = lambda x: np.asarray(x)[idx]  # noqa: E731
+        pick = lambda x: np.asarray(x)[idx]
         return TaskLibrary(
             world=self.world,
             tasks=jax.tree.map(pick, self.tasks),
@@ -157,13 +178,18 @@ class TaskLibrary:
             names=tuple(self.names[i] for i in idx),
             counts=pick(self.counts),
             samples_per_pair=self.samples_per_pair,
+            reward_key=self.reward_key,
         )
 
     def to_dataset(self) -> xr.Dataset:
         """The library as an :class:`xarray.Dataset` in the file format above."""
         dims3 = ("task", "state", "action")
+        dims_post = dims3 + (("outcome",) if self.reward_key == "transition" else ())
         dims_goal = ("task", "goal")
-        data = {name: (dims3, value) for name, value in zip(("theta", "tau", "alpha", "beta"), self.posterior)}
+        data = {
+            name: (dims_post, value)
+            for name, value in zip(("theta", "tau", "alpha", "beta"), self.posterior)
+        }
         data["q_values"] = (dims3, self.q_values)
         data["counts"] = (("task",), self.counts)
         data["slip"] = ((), np.asarray(self.tasks.slip[0]))
@@ -179,6 +205,7 @@ class TaskLibrary:
             "absorbing": json.dumps([bool(a) for a in self.world.absorbing]),
             "names": json.dumps(list(self.names)),
             "samples_per_pair": int(self.samples_per_pair),
+            "reward_key": self.reward_key,
         }
         return xr.Dataset(data, coords={"task": np.arange(self.num_tasks)}, attrs=attrs)
 
@@ -197,7 +224,7 @@ class TaskLibrary:
         return path
 
     @classmethod
-    def load(cls, path) -> "TaskLibrary":
+    def load(cls, path) -> TaskLibrary:
         """Read a library written by :meth:`save`.
 
         Raises
@@ -217,7 +244,9 @@ class TaskLibrary:
         except Exception as err:  # h5py/h5netcdf raise many types for a damaged file
             raise ValueError(f"{path} is not a readable btlt_ppl task library: {err}") from err
         if ds.attrs.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a btlt_ppl task library (format={ds.attrs.get('format')!r})")
+            raise ValueError(
+                f"{path} is not a btlt_ppl task library (format={ds.attrs.get('format')!r})"
+            )
         version = int(ds.attrs.get("format_version", -1))
         if version != FORMAT_VERSION:
             raise ValueError(
@@ -245,11 +274,14 @@ class TaskLibrary:
                 names=tuple(json.loads(ds.attrs["names"])),
                 counts=ds["counts"].values,
                 samples_per_pair=int(ds.attrs["samples_per_pair"]),
+                reward_key=str(ds.attrs.get("reward_key", "pair")),
             )
         except (KeyError, TypeError, json.JSONDecodeError) as err:
-            raise ValueError(f"{path} is a damaged btlt_ppl task library: missing or bad {err}") from err
+            raise ValueError(
+                f"{path} is a damaged btlt_ppl task library: missing or bad {err}"
+            ) from err
 
-    def equals(self, other: "TaskLibrary") -> bool:
+    def equals(self, other: TaskLibrary) -> bool:
         """Bit-for-bit equality of every array, name and setting."""
         return self.to_dataset().identical(other.to_dataset())
 
@@ -277,13 +309,14 @@ def sample_pair_rewards(key, world: GridWorld, params: EnvParams, samples_per_pa
     return per_state(keys, states, actions)
 
 
-def sample_pair_stats(key, world: GridWorld, params: EnvParams, samples_per_pair: int) -> RewardStats:
-    r"""Statistics of ``samples_per_pair`` rewards of every pair, drawn in ``O(K)`` per pair.
+def sample_outcome_stats(
+    key, world: GridWorld, params: EnvParams, samples_per_pair: int
+) -> RewardStats:
+    r"""Statistics of ``samples_per_pair`` rewards of every pair, per outcome: ``[S, A, K]``.
 
-    Exactly the law of :func:`reward_stats` of :func:`sample_pair_rewards`,
-    without drawing the rewards one by one. With the pair's outcomes
-    :math:`k = 1..K` of probability :math:`p_k` and reward
-    :math:`\mathcal N(m_k, \sigma_k^2)` (:func:`~btlt_ppl.envs.exact.reward_outcomes`):
+    With the pair's outcomes :math:`k = 1..K` of probability :math:`p_k` and
+    reward :math:`\mathcal N(m_k, \sigma_k^2)`
+    (:func:`~btlt_ppl.envs.exact.reward_outcomes`):
 
     .. math::
 
@@ -291,9 +324,8 @@ def sample_pair_stats(key, world: GridWorld, params: EnvParams, samples_per_pair
         \bar r_k \sim \mathcal N(m_k, \sigma_k^2 / c_k), \quad
         m_{2,k} \sim \sigma_k^2 \chi^2_{c_k - 1},
 
-    independent given the counts (Cochran's theorem), merged over outcomes
-    by :func:`~btlt_ppl.normal_gamma.merge_stats`. This makes a thoroughly
-    learned library (:math:`m = 10^4` or more) cheap.
+    independent given the counts (Cochran's theorem): the law of the
+    statistics of the rewards of each outcome, drawn in ``O(K)`` per pair.
     """
     out = reward_outcomes(world, params)
     key_count, key_mean, key_m2 = jax.random.split(key, 3)
@@ -305,10 +337,26 @@ def sample_pair_stats(key, world: GridWorld, params: EnvParams, samples_per_pair
     chi2 = jax.random.chisquare(key_m2, jnp.maximum(counts - 1, 1), counts.shape, dtype)
     m2 = jnp.where(counts >= 2, out.reward_std**2 * chi2, 0.0)
     mean = jnp.where(counts > 0, mean, 0.0)
-    stats = RewardStats(counts[..., 0], mean[..., 0], m2[..., 0])
-    for k in range(1, counts.shape[-1]):
-        stats = merge_stats(stats, RewardStats(counts[..., k], mean[..., k], m2[..., k]))
-    return stats
+    return RewardStats(counts, mean, m2)
+
+
+def sample_pair_stats(
+    key, world: GridWorld, params: EnvParams, samples_per_pair: int, reward_key: str = "pair"
+) -> RewardStats:
+    r"""Statistics of ``samples_per_pair`` rewards of every pair, per reward key.
+
+    :func:`sample_outcome_stats` merged by
+    :func:`~btlt_ppl.keys.merge_outcomes`: over all outcomes for
+    ``reward_key="pair"`` (``[S, A]``, exactly the law of :func:`reward_stats`
+    of :func:`sample_pair_rewards`), over outcomes with one next state for
+    ``"transition"`` (``[S, A, K]``). The same ``key`` gives the same draws
+    under both keyings, so with slip 0 they agree exactly. This makes a
+    thoroughly learned library (:math:`m = 10^4` or more) cheap.
+    """
+    check_reward_key(reward_key)
+    return merge_outcomes(
+        sample_outcome_stats(key, world, params, samples_per_pair), world, reward_key
+    )
 
 
 def build_library(
@@ -319,13 +367,14 @@ def build_library(
     key=None,
     names=None,
     gamma: float = 0.95,
+    reward_key: str = "pair",
 ) -> TaskLibrary:
-    r"""Learn every task thoroughly: sampled posteriors per pair and Q* per task.
+    r"""Learn every task thoroughly: sampled posteriors per key and Q* per task.
 
     For task :math:`i` and pair :math:`(s, a)`, draw the statistics of
     ``samples_per_pair`` rewards from the world (:func:`sample_pair_stats`),
-    and form the conjugate posterior under ``prior``; then solve the exact
-    model by value iteration for Q*.
+    keyed by ``reward_key``, and form the conjugate posterior under ``prior``
+    per key; then solve the exact model by value iteration for Q*.
 
     Parameters
     ----------
@@ -344,6 +393,10 @@ def build_library(
         Task names; default ``task_0, task_1, ...``.
     gamma : float
         Discount of value iteration.
+    reward_key : {"pair", "transition"}
+        Condition the statistics on :math:`(s, a)` (the paper's, default) or on
+        :math:`(s, a, s')` (:mod:`btlt_ppl.keys`). Keys that are never
+        reached keep ``prior``, which stays a valid library posterior.
     """
     if key is None:
         raise ValueError("key is required: pass jax.random.key(seed)")
@@ -356,12 +409,17 @@ def build_library(
     if int(samples_per_pair) != samples_per_pair or samples_per_pair < 2:
         raise ValueError(f"samples_per_pair must be an integer >= 2; got {samples_per_pair!r}")
     check_positive("gamma", gamma)
+    check_reward_key(reward_key)
     slip = np.asarray(tasks.slip)
     if slip.ndim != 1:
-        raise ValueError(f"tasks must be stacked with a leading task axis; tasks.slip has shape {slip.shape}")
+        raise ValueError(
+            f"tasks must be stacked with a leading task axis; tasks.slip has shape {slip.shape}"
+        )
     num_tasks = slip.shape[0]
     if not np.all(slip == slip[0]):
-        raise ValueError(f"every task of a library must share one slip (the MGMDP property); got {np.unique(slip)}")
+        raise ValueError(
+            f"every task of a library must share one slip (the MGMDP property); got {np.unique(slip)}"
+        )
     prior = subjective_prior(**DEFAULT_LIBRARY_PRIOR) if prior is None else prior.validate()
     names = tuple(names) if names is not None else tuple(f"task_{i}" for i in range(num_tasks))
     if len(names) != num_tasks:
@@ -369,7 +427,7 @@ def build_library(
 
     def learn(args):
         key, params = args
-        stats = sample_pair_stats(key, world, params, samples_per_pair)
+        stats = sample_pair_stats(key, world, params, samples_per_pair, reward_key)
         return posterior(prior, stats), value_iteration(world, params, gamma=gamma)
 
     # lax.map, not vmap: one task's value iteration in memory at a time.
@@ -387,4 +445,5 @@ def build_library(
         names=names,
         counts=np.zeros(num_tasks),
         samples_per_pair=int(samples_per_pair),
+        reward_key=reward_key,
     )

@@ -3,15 +3,18 @@ r"""Localization episodes: the agent acts in the target task while localizing (S
 One world step per scan iteration: pick an action (random exploration, or
 task switching: the greedy policy of the currently most probable library task
 with :math:`\epsilon`-exploration), step the target world, and feed the reward of
-the visited pair to the anytime :class:`~btlt_ppl.localize.Localizer`
+the step's reward key (:mod:`btlt_ppl.keys`: the visited pair, or the pair and
+the observed next state) to the anytime :class:`~btlt_ppl.localize.Localizer`
 (BTLT, Trivial Bayes, MSE and the novelty test at once). Absorbing goals end
 an episode and the world restarts at a random start; localization counts world
 steps across episodes and keeps its statistics.
 
 Everything runs in one jitted :func:`jax.lax.scan`, vmapped over seeds.
-:func:`replay` re-runs localizers over recorded (pair, reward) sequences, which
+:func:`replay` re-runs localizers over recorded (key, reward) sequences, which
 lets the validation suites sweep localizer settings with ``vmap`` on one set
-of random-exploration trajectories.
+of random-exploration trajectories. Episodes record the ``pair`` and the
+realised ``outcome``, so one trajectory replays under either keying:
+``replay(localizer, key_index(world, reward_key, pair, outcome), reward)``.
 """
 
 from __future__ import annotations
@@ -27,21 +30,36 @@ import xarray as xr
 from btlt_ppl._checks import check_in_open_interval, check_positive
 from btlt_ppl.agents import greedy_action, random_action
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
+from btlt_ppl.keys import check_reward_key, key_index
 from btlt_ppl.library import TaskLibrary
 from btlt_ppl.localize import Localizer, LocalizerState
 from btlt_ppl.normal_gamma import NormalGamma
 from btlt_ppl.priors import across_library_prior
 
-__all__ = ["POLICIES", "StepRecord", "make_localizer", "localization_scan", "replay", "run_localization"]
+__all__ = [
+    "POLICIES",
+    "StepRecord",
+    "localization_scan",
+    "make_localizer",
+    "replay",
+    "run_localization",
+]
 
 POLICIES = ("random", "task_switching")
 METHODS = ("btlt", "trivial_bayes", "mse")
 
 
 class StepRecord(NamedTuple):
-    """What one world step records (each field gains leading seed/step axes)."""
+    """What one world step records (each field gains leading seed/step axes).
+
+    ``pair`` is the flat :math:`sA + a` of the step and ``outcome`` its
+    realised outcome :math:`k` (0 intended, 1 and 2 slipped); in a
+    :func:`replay`, which knows neither, ``pair`` is the key fed to the
+    localizer and ``outcome`` is -1.
+    """
 
     pair: jnp.ndarray
+    outcome: jnp.ndarray
     reward: jnp.ndarray
     done: jnp.ndarray
     probs_btlt: jnp.ndarray
@@ -78,9 +96,10 @@ def make_localizer(
     )
 
 
-def _record(localizer: Localizer, state: LocalizerState, pair, reward, done) -> StepRecord:
+def _record(localizer: Localizer, state: LocalizerState, pair, outcome, reward, done) -> StepRecord:
     return StepRecord(
         pair=pair,
+        outcome=outcome,
         reward=reward,
         done=done,
         probs_btlt=localizer.posterior(state, "btlt"),
@@ -99,12 +118,14 @@ def localization_scan(
     num_steps: int,
     policy: str = "random",
     epsilon=0.1,
+    reward_key: str = "pair",
 ) -> StepRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
     ``policy="random"`` draws actions uniformly; ``"task_switching"`` acts
     greedily on ``q_values[g]`` with :math:`g` the current BTLT argmax, and a
-    uniform action with probability ``epsilon``. Keys per step:
+    uniform action with probability ``epsilon``. ``reward_key`` must be the
+    keying of ``localizer``'s library. Keys per step:
     ``key_reset`` for the first start, then per step
     ``key_action, key_step = split(key_t)``.
     """
@@ -119,19 +140,26 @@ def localization_scan(
         else:
             g = localizer.best_task(loc_state, "btlt")
             action = greedy_action(q_values[g], obs, key_action, epsilon)
-        next_obs, env_state, reward, done, _ = world.step_auto_reset(key_step, env_state, action, params)
+        next_obs, env_state, reward, done, info = world.step_auto_reset(
+            key_step, env_state, action, params
+        )
         pair = obs * NUM_ACTIONS + action
-        loc_state = localizer.update(loc_state, pair, reward)
-        return (next_obs, env_state, loc_state), _record(localizer, loc_state, pair, reward, done)
+        outcome = info["outcome"]
+        loc_state = localizer.update(loc_state, key_index(world, reward_key, pair, outcome), reward)
+        return (next_obs, env_state, loc_state), _record(
+            localizer, loc_state, pair, outcome, reward, done
+        )
 
     keys = jax.random.split(key_steps, num_steps)
     _, records = jax.lax.scan(body, (obs, env_state, localizer.init()), keys)
     return records
 
 
-@partial(jax.jit, static_argnames=("world", "num_steps", "policy"))
-def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon):
-    run = partial(localization_scan, world=world, num_steps=num_steps, policy=policy)
+@partial(jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key"))
+def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key):
+    run = partial(
+        localization_scan, world=world, num_steps=num_steps, policy=policy, reward_key=reward_key
+    )
     return jax.vmap(
         lambda key: run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon)
     )(keys)
@@ -139,12 +167,18 @@ def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, e
 
 @jax.jit
 def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
-    """Feed recorded ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely."""
+    """Feed recorded keys ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely.
+
+    ``pairs`` are the localizer's flat keys: the recorded pairs for a
+    pair-keyed library, :func:`~btlt_ppl.keys.key_index` of the recorded
+    pairs and outcomes for a transition-keyed one.
+    """
 
     def body(state, xs):
         pair, reward = xs
         state = localizer.update(state, pair, reward)
-        return state, _record(localizer, state, pair, reward, jnp.zeros((), bool))
+        no_outcome = jnp.full((), -1, jnp.int32)
+        return state, _record(localizer, state, pair, no_outcome, reward, jnp.zeros((), bool))
 
     _, records = jax.lax.scan(body, localizer.init(), (pairs, rewards))
     return records
@@ -153,7 +187,9 @@ def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
 def _target_params(library: TaskLibrary, world: GridWorld, target):
     if isinstance(target, (int, np.integer)) and not isinstance(target, bool):
         if not 0 <= target < library.num_tasks:
-            raise ValueError(f"target must be a task index in [0, {library.num_tasks}) or EnvParams; got {target}")
+            raise ValueError(
+                f"target must be a task index in [0, {library.num_tasks}) or EnvParams; got {target}"
+            )
         return library.task(int(target)), int(target)
     if isinstance(target, EnvParams):
         slip = np.asarray(target.slip)
@@ -187,6 +223,7 @@ def run_localization(
     min_samples: int = 1,
     confidence: float = 0.95,
     novelty_min_samples: int = 7,
+    reward_key: str | None = None,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
 
@@ -211,21 +248,29 @@ def run_localization(
         Exploration rate of task switching.
     target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
         Localizer settings (:func:`make_localizer`).
+    reward_key : {"pair", "transition"}, optional
+        What the statistics are conditioned on (:mod:`btlt_ppl.keys`); it must
+        be the library's (build it with
+        :func:`~btlt_ppl.library.build_library`'s ``reward_key``), which is
+        also the default.
 
     Returns
     -------
     xarray.Dataset
         Dims ``seed``, ``step``, ``task``: ``btlt`` and ``trivial_bayes``
         (P(T_i) after each step), ``mse_best`` (MSE's argmin), ``reward``,
-        ``pair``, ``done`` (an absorbing goal was entered), ``novel`` (the
-        BTLT novelty flag), with the settings in ``attrs`` (``target_index``
-        is -1 for a task outside the library).
+        ``pair`` (:math:`sA + a`), ``outcome`` (the realised outcome :math:`k`),
+        ``done`` (an absorbing goal was entered), ``novel`` (the BTLT novelty
+        flag), with the settings in ``attrs`` (``target_index`` is -1 for a
+        task outside the library; ``reward_key``).
     """
     if key is None:
         raise ValueError("key is required: pass jax.random.key(seed)")
     world = library.world if world is None else world
     if world != library.world:
-        raise ValueError("world differs from the library's world: tasks of one library share one world")
+        raise ValueError(
+            "world differs from the library's world: tasks of one library share one world"
+        )
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}; got {policy!r}")
     methods = tuple(methods)
@@ -238,19 +283,34 @@ def run_localization(
     check_in_open_interval("epsilon", epsilon, -1e-300, 1.0)
     if not isinstance(prior_tau, str):
         check_positive("prior_tau", prior_tau)
+    reward_key = library.reward_key if reward_key is None else check_reward_key(reward_key)
+    if reward_key != library.reward_key:
+        raise ValueError(
+            f"reward_key={reward_key!r} differs from the library's {library.reward_key!r}: "
+            f"build the library with build_library(..., reward_key={reward_key!r})"
+        )
     params, target_index = _target_params(library, world, target)
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
     )
     keys = jax.random.split(key, int(num_seeds))
     rec = _batched_scan(
-        keys, world, params, localizer, jnp.asarray(library.q_values), int(num_steps), policy, epsilon
+        keys,
+        world,
+        params,
+        localizer,
+        jnp.asarray(library.q_values),
+        int(num_steps),
+        policy,
+        epsilon,
+        reward_key,
     )
     rec = jax.tree.map(np.asarray, rec)
     dims2 = ("seed", "step")
     data = {
         "reward": (dims2, rec.reward),
         "pair": (dims2, rec.pair),
+        "outcome": (dims2, rec.outcome),
         "done": (dims2, rec.done),
         "novel": (dims2, rec.novel),
     }
@@ -274,5 +334,6 @@ def run_localization(
         "min_samples": int(min_samples),
         "confidence": float(confidence),
         "novelty_min_samples": int(novelty_min_samples),
+        "reward_key": reward_key,
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)

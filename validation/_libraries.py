@@ -28,11 +28,12 @@ def four_corner_library(
     seed: int = 0,
     width: int = 10,
     height: int = 10,
+    reward_key: str = "pair",
 ) -> TaskLibrary:
-    """The paper's four-corner suite (seed ``seed``), learned thoroughly."""
+    """The paper's four-corner suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
     suite = four_corner_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
     key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
-    return build_library(suite, samples_per_pair=samples_per_pair, key=key)
+    return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
 
 
 @cache
@@ -43,8 +44,9 @@ def single_goal_library(
     seed: int = 0,
     width: int = 10,
     height: int = 10,
+    reward_key: str = "pair",
 ) -> TaskLibrary:
-    """The paper's single-goal suite (seed ``seed``), learned thoroughly."""
+    """The paper's single-goal suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
     suite = single_goal_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
     key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
-    return build_library(suite, samples_per_pair=samples_per_pair, key=key)
+    return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)

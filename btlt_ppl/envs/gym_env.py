@@ -63,6 +63,10 @@ class GridWorldEnv(gymnasium.Env):
     params : EnvParams, optional
         Task parameters; default ``world.default_params()``.
     render_mode : {None, "ansi", "rgb_array"}
+    reward_key : {"pair", "transition"}
+        Which flat reward key ``info["reward_key"]`` reports
+        (:func:`btlt_ppl.keys.key_index`): ``s * A + a``, or the transition
+        key ``(s * A + a) * K + k*`` of the observed next state.
 
     Notes
     -----
@@ -71,14 +75,23 @@ class GridWorldEnv(gymnasium.Env):
     returns ``terminated`` when an absorbing goal is entered and never
     truncates (the registered id adds a time limit). Its ``info`` carries the
     realised outcome: ``slipped``, ``slip_direction``, ``outcome``,
-    ``hit_wall``, ``goal``, ``next_state`` and ``prob``.
+    ``hit_wall``, ``goal``, ``next_state`` and ``prob``, and the step's
+    ``reward_key``.
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
-        self, world: GridWorld | None = None, params: EnvParams | None = None, render_mode=None
+        self,
+        world: GridWorld | None = None,
+        params: EnvParams | None = None,
+        render_mode=None,
+        reward_key: str = "pair",
     ):
+        # Imported here: btlt_ppl.keys builds on this package's exact model.
+        from btlt_ppl.keys import check_reward_key
+
+        self.reward_key = check_reward_key(reward_key)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None, 'ansi' or 'rgb_array'; got {render_mode!r}"
@@ -158,11 +171,16 @@ class GridWorldEnv(gymnasium.Env):
             raise ValueError(f"action must be an integer in [0, {NUM_ACTIONS}); got {action!r}")
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        from btlt_ppl.keys import key_index
+
+        previous = self.world.encode(int(self._state.x), int(self._state.y), int(self._state.heading))
         obs, state, reward, done, info = self._step_fn(
             self._next_key(), self._state, int(action), self.params
         )
         self._state = state
         info = {name: np.asarray(value).item() for name, value in jax.device_get(info).items()}
+        pair = previous * NUM_ACTIONS + int(action)
+        info["reward_key"] = int(key_index(self.world, self.reward_key, pair, info["outcome"]))
         return int(obs), float(reward), bool(done), False, info
 
     def render(self):
