@@ -135,10 +135,20 @@ def load_result(path):
     return tree.to_dataset() if not tree.children else tree
 
 
+#: Longest one-dimensional table printed; longer ones (per-pair, per-run arrays)
+#: are summarised by their size, since they belong in the netCDF, not the text.
+MAX_TABLE_ROWS = 40
+
+
 def _format_dataset(ds: xr.Dataset) -> list[str]:
     lines = [f"== {ds.attrs.get('name', '')} ({'PASS' if ds.attrs.get('passed') else 'FAIL'})"]
     for dim in (d for d in ds.dims if d != "check"):
         names = [v for v in ds.data_vars if ds[v].dims == (dim,)]
+        if not names:
+            continue
+        if ds.sizes[dim] > MAX_TABLE_ROWS:
+            lines += [f"  {dim}: {ds.sizes[dim]} entries of {', '.join(names)} (in the netCDF)", ""]
+            continue
         header = [dim] + names
         rows = [[str(c)] + [f"{ds[v].values[i]:.6g}" for v in names] for i, c in enumerate(ds[dim].values)]
         widths = [max(len(r[j]) for r in [header] + rows) for j in range(len(header))]
