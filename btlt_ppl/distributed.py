@@ -63,10 +63,10 @@ import numpy as np
 import xarray as xr
 
 __all__ = [
+    "WORKER_ENV",
     "Chunk",
     "Sweep",
     "SweepRunner",
-    "WORKER_ENV",
     "dask_client",
     "local_cluster",
     "plan_chunks",
@@ -147,8 +147,14 @@ def _check_int(name: str, value, low: int) -> int:
 def _check_sweep(sweep: Sweep) -> None:
     if not isinstance(sweep, Sweep):
         raise TypeError(f"sweep must be a Sweep; got {type(sweep).__name__}")
-    if not sweep.name or not all(c.isalnum() or c in "_-." for c in sweep.name) or sweep.name[0] == ".":
-        raise ValueError(f"sweep name must be non-empty letters, digits and _-. (not a leading .); got {sweep.name!r}")
+    if (
+        not sweep.name
+        or not all(c.isalnum() or c in "_-." for c in sweep.name)
+        or sweep.name[0] == "."
+    ):
+        raise ValueError(
+            f"sweep name must be non-empty letters, digits and _-. (not a leading .); got {sweep.name!r}"
+        )
     if not callable(sweep.chunk_fn):
         raise TypeError(f"chunk_fn must be callable; got {type(sweep.chunk_fn).__name__}")
     _check_int("num_replications", sweep.num_replications, 1)
@@ -279,10 +285,14 @@ def _merge(sweep: Sweep, chunks: tuple[Chunk, ...], results: dict[int, xr.Datase
         per_setting.append(xr.concat(parts, dim="replication") if len(parts) > 1 else parts[0])
     if sweep.settings is None:
         return per_setting[0]
-    return xr.concat(per_setting, dim=sweep.setting_dim).assign_coords({sweep.setting_dim: list(sweep.settings)})
+    return xr.concat(per_setting, dim=sweep.setting_dim).assign_coords(
+        {sweep.setting_dim: list(sweep.settings)}
+    )
 
 
-def run_sweep(sweep: Sweep, client=None, store=None, resume: bool = False, progress: bool = False) -> xr.Dataset:
+def run_sweep(
+    sweep: Sweep, client=None, store=None, resume: bool = False, progress: bool = False
+) -> xr.Dataset:
     """Run every chunk of ``sweep`` and merge the results in chunk order.
 
     Parameters
@@ -336,7 +346,9 @@ def run_sweep(sweep: Sweep, client=None, store=None, resume: bool = False, progr
         results[chunk.index] = ds if folder is None else _save_chunk(ds, _chunk_path(folder, chunk))
         bar.update()
 
-    with tqdm(total=len(chunks), initial=len(results), desc=sweep.name, disable=not progress) as bar:
+    with tqdm(
+        total=len(chunks), initial=len(results), desc=sweep.name, disable=not progress
+    ) as bar:
         if client is None:
             for chunk in todo:
                 finish(chunk, _compute(sweep, chunk))
@@ -352,7 +364,12 @@ def _run_on_client(client, sweep: Sweep, todo: list[Chunk], finish) -> None:
     token = hashlib.sha1(json.dumps(_plan(sweep), sort_keys=True).encode()).hexdigest()[:12]
     futures = {
         client.submit(
-            _compute_on_worker, sweep, chunk, x64, key=f"btlt-{sweep.name}-{token}-{chunk.index}", pure=False
+            _compute_on_worker,
+            sweep,
+            chunk,
+            x64,
+            key=f"btlt-{sweep.name}-{token}-{chunk.index}",
+            pure=False,
         ): chunk
         for chunk in todo
     }
@@ -390,7 +407,9 @@ def local_cluster(n_workers: int, env: dict | None = None, **kwargs):
 
 
 @contextmanager
-def dask_client(scheduler: str | None = None, local_workers: int | None = None, env: dict | None = None):
+def dask_client(
+    scheduler: str | None = None, local_workers: int | None = None, env: dict | None = None
+):
     """Yield a ``distributed.Client``, or ``None`` for in-process runs; close what it started.
 
     ``scheduler`` connects to a running scheduler (``"tcp://host:8786"``);

@@ -68,8 +68,10 @@ def sbc_chunk(tau, replications, seed, log=None, delay=0.0):
     if log is not None:
         with open(log, "a") as f:
             f.write(f"{tau} {int(replications[0])}\n")
-    return xr.Dataset({"rank": ("replication", np.asarray(rank)), "theta": ("replication", np.asarray(theta))},
-                      attrs={"num_draws": NUM_DRAWS})
+    return xr.Dataset(
+        {"rank": ("replication", np.asarray(rank)), "theta": ("replication", np.asarray(theta))},
+        attrs={"num_draws": NUM_DRAWS},
+    )
 
 
 def make_sweep(chunk_size=8, num_replications=NUM_REPLICATIONS, log=None, delay=0.0, seed=3):
@@ -105,7 +107,11 @@ def client():
 def test_plan_chunks_covers_every_replication_once_and_pads_only_the_last():
     chunks = plan_chunks(10, 4, num_settings=2)
     assert [c.index for c in chunks] == list(range(6))
-    assert [(c.setting, c.start, c.num_valid) for c in chunks[:3]] == [(0, 0, 4), (0, 4, 4), (0, 8, 2)]
+    assert [(c.setting, c.start, c.num_valid) for c in chunks[:3]] == [
+        (0, 0, 4),
+        (0, 4, 4),
+        (0, 8, 2),
+    ]
     assert chunks[3] == Chunk(index=3, setting=1, start=0, num_valid=4)
 
 
@@ -132,9 +138,9 @@ def test_result_is_identical_whatever_the_chunking(reference, chunk_size):
 
 def test_stored_result_is_identical_to_the_in_memory_one(reference, tmp_path):
     xr.testing.assert_identical(run_sweep(make_sweep(chunk_size=8), store=tmp_path), reference)
-    assert sorted(p.name for p in (tmp_path / "sbc_test").iterdir()) == [f"{i:06d}.nc" for i in range(6)] + [
-        "plan.json"
-    ]
+    assert sorted(p.name for p in (tmp_path / "sbc_test").iterdir()) == [
+        f"{i:06d}.nc" for i in range(6)
+    ] + ["plan.json"]
 
 
 def test_local_cluster_of_two_workers_equals_in_process_run(client, reference, tmp_path):
@@ -159,7 +165,9 @@ def test_killed_worker_is_replaced_and_the_result_is_unchanged(client, reference
     thread.join(TIMEOUT)
     assert not thread.is_alive(), "the sweep did not finish after a worker was killed"
     xr.testing.assert_identical(box["result"], reference)
-    assert len(logged(log)) < 2 * 12, "killed worker: far more recomputation than the chunks it held"
+    assert len(logged(log)) < 2 * 12, (
+        "killed worker: far more recomputation than the chunks it held"
+    )
     client.wait_for_workers(2, timeout=TIMEOUT)
     assert victim not in client.run(os.getpid).values()
 
@@ -191,8 +199,10 @@ def test_killed_driver_resumes_without_recomputing_a_stored_chunk(reference, tmp
 
     result = run_sweep(make_sweep(chunk_size=4, log=log), store=store, resume=True)
     xr.testing.assert_identical(result, reference)
-    resumed = logged(log)[len(before):]
-    assert len(resumed) == 12 - len(stored), "resume recomputed a stored chunk or skipped a missing one"
+    resumed = logged(log)[len(before) :]
+    assert len(resumed) == 12 - len(stored), (
+        "resume recomputed a stored chunk or skipped a missing one"
+    )
     # At most the chunk in flight when the driver died is computed twice.
     assert len(set(before) & set(resumed)) <= 1
     assert len(set(before) | set(resumed)) == 12
@@ -216,11 +226,11 @@ def test_unreadable_chunk_is_recomputed_on_resume(reference, tmp_path):
 @pytest.mark.parametrize(
     ("change", "error", "match"),
     [
-        (dict(num_replications=0), ValueError, "num_replications must be an integer >= 1"),
-        (dict(chunk_size=2.5), ValueError, "chunk_size must be an integer >= 1"),
-        (dict(name="../x"), ValueError, "sweep name"),
-        (dict(settings=()), ValueError, "settings must be None or a non-empty"),
-        (dict(chunk_fn=3), TypeError, "chunk_fn must be callable"),
+        ({"num_replications": 0}, ValueError, "num_replications must be an integer >= 1"),
+        ({"chunk_size": 2.5}, ValueError, "chunk_size must be an integer >= 1"),
+        ({"name": "../x"}, ValueError, "sweep name"),
+        ({"settings": ()}, ValueError, "settings must be None or a non-empty"),
+        ({"chunk_fn": 3}, TypeError, "chunk_fn must be callable"),
     ],
 )
 def test_bad_sweeps_are_rejected_before_any_chunk_runs(change, error, match):
@@ -236,6 +246,8 @@ def test_resume_without_a_store_and_two_executors_are_rejected():
 
 
 def test_chunk_of_the_wrong_length_is_reported():
-    sweep = make_sweep()._replace(chunk_fn=lambda s, r, seed: xr.Dataset({"x": ("replication", np.zeros(3))}))
+    sweep = make_sweep()._replace(
+        chunk_fn=lambda s, r, seed: xr.Dataset({"x": ("replication", np.zeros(3))})
+    )
     with pytest.raises(ValueError, match="replication of length 8"):
         run_sweep(sweep)
