@@ -49,6 +49,22 @@ def conjugacy(
 
 
 @app.command()
+def figures(
+    out: Path = typer.Option(Path("figures"), help="Folder for the results (.nc), PNGs and CLAIMS.md."),
+    profile: str = typer.Option("quick", help="Sizes: quick (minutes) or paper (the committed figures)."),
+    seed: int = typer.Option(0, help="Seeds the libraries and every run."),
+) -> None:
+    """Reproduce the paper's figures 3-6, the extra figures and CLAIMS.md into OUT."""
+    from btlt_ppl.paper_figures.claims import reproduce
+
+    if profile not in ("quick", "paper"):
+        typer.echo(f"--profile must be quick or paper; got {profile!r}", err=True)
+        raise typer.Exit(2)
+    seconds = reproduce(profile, seed, out)
+    typer.echo(f"figures and CLAIMS.md written to {out} in {sum(seconds.values()):.0f} s")
+
+
+@app.command()
 def report(
     profile: str = typer.Option("quick", help="Sizes: quick (default, < 10 min), paper (paper scale), tiny (smoke)."),
     out: Path = typer.Option(Path("report"), help="Report folder to create."),
