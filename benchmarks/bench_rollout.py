@@ -51,7 +51,7 @@ def main() -> None:
             suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
         )
 
-        def run():
+        def run(library=library):
             return run_localization(library, None, 0, args.steps, args.seeds, key=jax.random.key(2))
 
         run()

@@ -31,14 +31,23 @@ SLIP = 0.1
 METHODS = ("btlt", "trivial_bayes")
 
 
-def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
+def compute(
+    profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides
+) -> Path:
     """Record the runs, replay them under both keyings, save ``out_dir/fig_transition_keys.nc``."""
     size = _common.sizes(PROFILES, profile, overrides)
     lib_kwargs = {k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
-    libraries = {k: four_corner_library(slip=SLIP, seed=seed, reward_key=k, **lib_kwargs) for k in REWARD_KEYS}
+    libraries = {
+        k: four_corner_library(slip=SLIP, seed=seed, reward_key=k, **lib_kwargs) for k in REWARD_KEYS
+    }
     runs = _common.localization_runs(
-        libraries["pair"], range(size["num_targets"]), size["num_seeds"], size["num_steps"], "random",
-        jax.random.key(seed), progress,
+        libraries["pair"],
+        range(size["num_targets"]),
+        size["num_seeds"],
+        size["num_steps"],
+        "random",
+        jax.random.key(seed),
+        progress,
     )
     target = runs.run_target.values
     probs = []
@@ -72,7 +81,10 @@ def claims(ds) -> list[Claim]:
     steps = ds.sizes["step"]
     rows = []
     for method in METHODS:
-        rate = {k: float(ds.final_correct.sel({"reward_key": k, "method": method}).values.mean()) for k in REWARD_KEYS}
+        rate = {
+            k: float(ds.final_correct.sel({"reward_key": k, "method": method}).values.mean())
+            for k in REWARD_KEYS
+        }
         rows.append(
             Claim(
                 f"transition_keys_{method}",
@@ -97,7 +109,11 @@ def plot(nc_path, out_dir=None) -> Path:
             q = ds.p_true_quartiles.sel({"reward_key": reward_key, "method": method}).values
             ax.fill_between(steps, q[0], q[2], alpha=0.25)
             ax.plot(steps, q[1], label=f"{reward_key}-keyed")
-        ax.set(title=f"{method.replace('_', ' ')}: P(true task), median and IQR", xlabel="world steps", ylim=(-0.02, 1.02))
+        ax.set(
+            title=f"{method.replace('_', ' ')}: P(true task), median and IQR",
+            xlabel="world steps",
+            ylim=(-0.02, 1.02),
+        )
         ax.legend()
     fig.suptitle(f"Pair against transition keys, random exploration, slip {SLIP:g}")
     return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
