@@ -186,10 +186,13 @@ def plan_chunks(num_replications: int, chunk_size: int, num_settings: int = 1) -
 def replication_keys(seed, replications):
     r"""Keys :math:`k_j = \mathrm{fold\_in}(\mathrm{key}(s), j)` of global replication indices ``replications``.
 
-    Jittable. A replication's key is a function of the seed and its own index
-    only, so no chunking of the replications changes it.
+    ``seed`` is an integer :math:`s` or a typed key, used as the root itself
+    (a suite folds in its own tag to keep its stream apart from other
+    suites'). Jittable. A replication's key is a function of the root and its
+    own index only, so no chunking of the replications changes it.
     """
-    root = jax.random.key(seed)
+    is_key = jax.dtypes.issubdtype(getattr(seed, "dtype", None), jax.dtypes.prng_key)
+    root = seed if is_key else jax.random.key(seed)
     return jax.vmap(lambda j: jax.random.fold_in(root, j))(replications)
 
 

@@ -25,9 +25,13 @@ Random exploration does not depend on the localizer, so each trajectory is
 recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
 replayed (:func:`~btlt_ppl.rollout.replay`) through a localizer whose
 ``critical_value`` and ``novelty_min_samples`` are vmapped over the 30
-settings: one compiled call for the full library, and one per held-out task
-(14 calls of one compiled function, since every leave-one-out library has 13
-tasks). The novelty flags are reduced to the figures of merit inside the jit.
+settings, with the full library and with the one that leaves out the runs'
+target (every leave-one-out library has 13 tasks, so one compiled function
+serves them all). The novelty flags are reduced to the figures of merit inside
+the jit. The runs are a :class:`~btlt_ppl.distributed.Sweep` over the target
+task, in chunks of ``runs_per_chunk`` runs of one target, run in-process or on
+a Dask cluster by ``runner`` (:class:`~btlt_ppl.distributed.SweepRunner`);
+run :math:`j` has its own key, so the result does not depend on the chunking.
 
 Checks: the flags of every run and step are non-increasing in :math:`c` and in
 :math:`m` (an exact property: the argmax does not depend on either, a higher
@@ -65,8 +69,8 @@ from btlt_ppl.validation.slip import (
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-from tqdm.auto import tqdm
 
+from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
 from btlt_ppl.library import TaskLibrary
 from btlt_ppl.rollout import make_localizer, replay
 
@@ -104,6 +108,7 @@ SIZES = {
     "tiny": {
         "slip": 0.01,
         "runs_per_task": 2,
+        "runs_per_chunk": 2,
         "num_steps": 3000,
         "budgets": [500, 3000],
         "num_curve_points": 30,
@@ -111,6 +116,7 @@ SIZES = {
     "quick": {
         "slip": 0.01,
         "runs_per_task": 8,
+        "runs_per_chunk": 8,
         "num_steps": 10_000,
         "budgets": [500, 1000, 2000, 5000, 10_000],
         "num_curve_points": 100,
@@ -118,6 +124,7 @@ SIZES = {
     "paper": {
         "slip": 0.01,
         "runs_per_task": 32,
+        "runs_per_chunk": 8,
         "num_steps": 20_000,
         "budgets": [500, 1000, 2000, 5000, 10_000, 20_000],
         "num_curve_points": 200,
@@ -168,8 +175,9 @@ def _flag_metrics(test, localizer, pairs, rewards, budget_index, curve_index):
         "curve": flags[..., curve_index],
         "first_flag": jnp.where(first < flags.shape[-1], first + 1.0, jnp.nan),
         "settled_flag": _settle_step(flags),
-        "monotone_in_confidence": jnp.all(flags[1:] <= flags[:-1]),
-        "monotone_in_min_samples": jnp.all(flags[:, 1:] <= flags[:, :-1]),
+        # Per run ([run]), so that chunks of runs concatenate.
+        "monotone_in_confidence": jnp.all(flags[1:] <= flags[:-1], axis=(0, 1, 3)),
+        "monotone_in_min_samples": jnp.all(flags[:, 1:] <= flags[:, :-1], axis=(0, 1, 3)),
     }
 
 
@@ -178,7 +186,7 @@ def _check_sizes(sizes: dict) -> dict:
     if not 0 <= slip < 1:
         raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
     out = dict(sizes, slip=slip)
-    for name in ("runs_per_task", "num_steps", "num_curve_points"):
+    for name in ("runs_per_task", "runs_per_chunk", "num_steps", "num_curve_points"):
         out[name] = _check_count(name, sizes[name])
     out["budgets"] = _check_budgets(sizes["budgets"], out["num_steps"])
     return out
@@ -197,7 +205,50 @@ def _metrics(localizer, pairs, rewards, budget_index, curve_index) -> dict:
     return {k: np.stack([m[k] for m in per_test]) for k in per_test[0]}
 
 
-def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.Dataset:
+_GRID = ("novelty_test", "confidence", "min_samples")
+#: Dimensions of the per-run metrics of :func:`_flag_metrics` in a chunk.
+_METRIC_DIMS = {
+    "flagged_at": _GRID + ("replication", "budget"),
+    "ever_at": _GRID + ("replication", "budget"),
+    "curve": _GRID + ("replication", "curve_step"),
+    "first_flag": _GRID + ("replication",),
+    "settled_flag": _GRID + ("replication",),
+    "monotone_in_confidence": ("novelty_test", "replication"),
+    "monotone_in_min_samples": ("novelty_test", "replication"),
+}
+_CASES = ("in_library", "held_out")
+
+
+def _task_chunk(task, replications, seed, sizes) -> xr.Dataset:
+    """Runs ``replications * 14 + task`` (target ``task``): metrics with the full and the leave-one-out library.
+
+    The chunk function of the threshold :class:`~btlt_ppl.distributed.Sweep`:
+    run :math:`j` explores with key ``fold_in(fold_in(key(seed), 7), j)``.
+    Variables ``<case>_<metric>`` for the cases ``in_library`` and ``held_out``.
+    """
+    library = four_corner_library(slip=sizes["slip"], **LIBRARY)
+    runs = jnp.asarray(replications) * library.num_tasks + task
+    keys = replication_keys(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), runs)
+    params = target_params(library, np.full(runs.shape, task))
+    localizer = make_localizer(library)
+    pairs, rewards = _trajectories(keys, params, localizer, library.world, sizes["num_steps"])
+    budget_index = jnp.asarray(sizes["budgets"]) - 1
+    curve_index = jnp.asarray(curve_steps(sizes["num_steps"], sizes["num_curve_points"])) - 1
+    localizers = {"in_library": localizer, "held_out": make_localizer(_leave_one_out(library, task))}
+    data = {}
+    for case, case_localizer in localizers.items():
+        metrics = _metrics(case_localizer, pairs, rewards, budget_index, curve_index)
+        data |= {f"{case}_{k}": (_METRIC_DIMS[k], v) for k, v in metrics.items()}
+    return xr.Dataset(data)
+
+
+def run(
+    profile: str = "quick",
+    seed: int = 0,
+    progress: bool = True,
+    runner: SweepRunner | None = None,
+    **overrides,
+) -> xr.Dataset:
     """Run the threshold suite.
 
     Parameters
@@ -206,13 +257,16 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         Sizes from :data:`SIZES`.
     seed : int
         Seeds the exploration: run ``j`` (target task ``j mod 14``) uses
-        ``split(fold_in(key(seed), 7), 14 * runs_per_task)[j]``. The library is
-        the shared one of seed 0.
+        ``fold_in(fold_in(key(seed), 7), j)``. The library is the shared one
+        of seed 0.
     progress : bool
-        Show a progress bar over the held-out tasks.
+        Show a progress bar over the chunks (with the default ``runner``).
+    runner : SweepRunner, optional
+        Runs the chunks (in-process by default; a Dask client, a chunk store
+        and resume through :class:`~btlt_ppl.distributed.SweepRunner`).
     **overrides
         Replace entries of ``SIZES[profile]`` (``slip``, ``runs_per_task``,
-        ``num_steps``, ``budgets``, ``num_curve_points``).
+        ``runs_per_chunk``, ``num_steps``, ``budgets``, ``num_curve_points``).
 
     Returns
     -------
@@ -228,52 +282,42 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     """
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     _check_count("seed", seed, 0)
+    if sizes["runs_per_chunk"] > sizes["runs_per_task"]:
+        raise ValueError(
+            f"runs_per_chunk must be at most runs_per_task={sizes['runs_per_task']}; "
+            f"got {sizes['runs_per_chunk']}"
+        )
+    runner = SweepRunner(progress=progress) if runner is None else runner
     library = four_corner_library(slip=sizes["slip"], **LIBRARY)
     num_tasks = library.num_tasks
     num_runs = num_tasks * sizes["runs_per_task"]
     targets = np.arange(num_runs) % num_tasks
-    keys = jax.random.split(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), num_runs)
-    params = target_params(library, targets)
-    localizer = make_localizer(library)
-    pairs, rewards = _trajectories(keys, params, localizer, library.world, sizes["num_steps"])
-    budget_index = jnp.asarray(sizes["budgets"]) - 1
     steps = curve_steps(sizes["num_steps"], sizes["num_curve_points"])
-    curve_index = jnp.asarray(steps) - 1
-
-    in_library = _metrics(localizer, pairs, rewards, budget_index, curve_index)
-    held_parts = []
-    for task in tqdm(
-        range(num_tasks), desc="threshold suite: held-out tasks", disable=not progress
-    ):
-        runs = np.flatnonzero(targets == task)
-        held_parts.append(
-            _metrics(
-                make_localizer(_leave_one_out(library, task)),
-                pairs[runs],
-                rewards[runs],
-                budget_index,
-                curve_index,
-            )
-        )
-    # Reassemble the held-out runs in run order: runs are axis 3 of the
-    # per-run metrics ([test, conf, m, run, ...]); the monotonicity flags
-    # ([test]) must hold for every held-out task.
-    order = np.argsort(
-        np.concatenate([np.flatnonzero(targets == task) for task in range(num_tasks)])
+    sweep = Sweep(
+        name="thresholds",
+        chunk_fn=partial(_task_chunk, sizes=sizes),
+        num_replications=sizes["runs_per_task"],
+        chunk_size=sizes["runs_per_chunk"],
+        seed=seed,
+        settings=tuple(range(num_tasks)),
+        setting_dim="task",
+        config=sizes,
     )
-    held_out = {
-        k: np.all([p[k] for p in held_parts], axis=0)
-        if k.startswith("monotone")
-        else np.concatenate([p[k] for p in held_parts], axis=3)[:, :, :, order]
-        for k in held_parts[0]
-    }
+    # Run j = r * 14 + task is replication r of setting task.
+    per_run = runner(sweep).stack(run=("replication", "task"))
+
+    def values(name):
+        da = per_run[name]
+        return da.transpose(*(d for d in _GRID if d in da.dims), "run", ...).values
+
+    in_library, held_out = ({k: values(f"{case}_{k}") for k in _METRIC_DIMS} for case in _CASES)
 
     first = np.nan_to_num(held_out["first_flag"], nan=np.inf)
     detected_final = held_out["ever_at"][..., -1]
     by_task = np.stack(
         [detected_final[..., targets == task].mean(-1) for task in range(num_tasks)], axis=-1
     )
-    grid = ("novelty_test", "confidence", "min_samples")
+    grid = _GRID
     data_vars = {
         "false_novelty_rate": (grid + ("budget",), in_library["flagged_at"].mean(3)),
         "false_novelty_ever": (grid + ("budget",), in_library["ever_at"].mean(3)),
