@@ -1,0 +1,101 @@
+"""Issue 4's experiment on the paper's four-corner suite (14 tasks, random exploration).
+
+Measured once at larger sizes (64 seeds x 20,000 steps, thorough libraries of
+10,000 samples per pair, pair-keyed statistics, target task 3), the lead saw:
+
+- slip 0.01: BTLT P(true) >= 0.95 for good in 3 % of seeds by step 2,000,
+  41 % by 5,000, 88 % by 10,000 and 100 % by 20,000;
+- MSE's argmin is right in 80 % of seeds by step 2,000 and 100 % by 5,000, so
+  it settles *before* BTLT is confident: the paper's "fewer samples than MSE"
+  does not reproduce with pair keys at slip 0.01 (near-goal slip pairs seen
+  once are far from their CLT limit; see validation/slip.py and the
+  transition keys of issue 10);
+- Trivial Bayes: right in 100 % of seeds at slip 0 by 10,000 steps, but only
+  39-45 % at slip 0.01 even after 20,000 steps;
+- the paper's novelty test flags the library target in 6 % (64 seeds), 9 % and
+  22 % (32 seeds each, other keys) of seeds by 5,000 steps, 14 of 128 = 11 %
+  pooled, but in about half by 10,000 and in all by 20,000 (repeated per-pair
+  tests: validation/thresholds.py).
+
+Here 32 seeds; each bound is the measured rate moved by 2.5 (novelty: 3)
+binomial standard deviations of a 32-seed estimate (sd <= 0.088), toward
+failing only a real regression.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from btlt_ppl.rollout import run_localization
+from btlt_ppl.validation._libraries import four_corner_library
+
+TARGET = 3
+NUM_SEEDS = 32
+NUM_STEPS = 12_000
+
+
+def _binomial_margin(rate, n=NUM_SEEDS, z=2.5):
+    return z * np.sqrt(max(rate * (1 - rate), 0.05 * 0.95) / n)
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    out = {}
+    for slip in (0.0, 0.01):
+        ds = run_localization(four_corner_library(slip=slip), None, TARGET, NUM_STEPS, NUM_SEEDS, key=jax.random.key(11))
+        out[slip] = ds
+    return out
+
+
+def _confident_for_good(p_true, level=0.95):
+    """First step from which P(true) >= level until the end (inf if never)."""
+    ok = p_true >= level
+    tail = np.flip(np.logical_and.accumulate(np.flip(ok, -1), -1), -1)
+    return np.where(tail.any(-1), ok.shape[-1] - tail.sum(-1) + 1, np.inf)
+
+
+def _right_for_good(best, target):
+    ok = best == target
+    tail = np.flip(np.logical_and.accumulate(np.flip(ok, -1), -1), -1)
+    return np.where(tail.any(-1), ok.shape[-1] - tail.sum(-1) + 1, np.inf)
+
+
+def test_btlt_becomes_confident_in_the_true_task_for_good_in_most_seeds(episodes):
+    settle = _confident_for_good(episodes[0.01].btlt.values[..., TARGET])
+    # Measured: 88 % by 10,000 steps, 100 % by 20,000.
+    assert np.mean(settle <= NUM_STEPS) >= 0.88 - _binomial_margin(0.88)
+    settle0 = _confident_for_good(episodes[0.0].btlt.values[..., TARGET])
+    assert np.mean(settle0 <= NUM_STEPS) >= 0.95 - _binomial_margin(0.95)
+
+
+def test_mse_settles_before_btlt_is_confident_with_pair_keys_at_slip_one_percent(episodes):
+    ds = episodes[0.01]
+    btlt = _confident_for_good(ds.btlt.values[..., TARGET])
+    mse = _right_for_good(ds.mse_best.values, TARGET)
+    # The paper's claim is the reverse; the measured median gap is thousands of steps.
+    assert np.median(mse) < np.median(btlt)
+
+
+def test_trivial_bayes_settles_at_slip_zero_and_is_erratic_under_slip(episodes):
+    def final_right(ds):
+        return np.mean(ds.trivial_bayes.values[:, -1].argmax(-1) == TARGET)
+
+    def swings(ds):
+        best = ds.trivial_bayes.values.argmax(-1)
+        return np.mean(np.sum(best[:, 1:] != best[:, :-1], axis=1))
+
+    assert final_right(episodes[0.0]) >= 0.95 - _binomial_margin(0.95)
+    assert final_right(episodes[0.01]) <= 0.45 + _binomial_margin(0.45)
+    assert swings(episodes[0.01]) > 2 * swings(episodes[0.0])
+
+
+def test_novel_target_is_flagged_and_library_target_rarely_early(episodes):
+    library = four_corner_library(slip=0.01)
+    held_out = library.subset([i for i in range(library.num_tasks) if i != TARGET])
+    novel = run_localization(held_out, None, library.task(TARGET), NUM_STEPS, NUM_SEEDS, key=jax.random.key(12))
+    flagged_novel = novel.novel.values.any(-1).mean()
+    early_false = episodes[0.01].novel.values[:, :5000].any(-1).mean()
+    print(f"novel target flagged in {flagged_novel:.2f} of seeds; library target by 5,000 steps {early_false:.2f}")
+    # Measured: library target falsely flagged in 11 % of seeds by 5,000 steps (pooled).
+    assert early_false <= 0.11 + _binomial_margin(0.11, z=3.0)
+    assert flagged_novel >= 0.5
