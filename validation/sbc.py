@@ -1,0 +1,455 @@
+r"""Simulation-based calibration (Talts et al. 2018) of the exact, NUTS and task posteriors.
+
+For a prior :math:`\pi(\vartheta)`, a data model :math:`p(y \mid \vartheta)` and a
+posterior sampler, SBC repeats
+
+.. math::
+
+    \tilde\vartheta \sim \pi, \qquad \tilde y \sim p(y \mid \tilde\vartheta), \qquad
+    \vartheta_1..\vartheta_L \sim p(\vartheta \mid \tilde y), \qquad
+    r = \#\{l : \vartheta_l < \tilde\vartheta\};
+
+if the sampler draws from the true posterior, :math:`r` is uniform on
+:math:`\{0, \dots, L\}` (Talts et al., theorem 1). The ranks are turned into
+the randomised PIT :math:`u = (r + v)/(L + 1)`, :math:`v \sim U(0, 1)`, which is
+exactly :math:`U(0, 1)` under that null, so ArviZ's continuous uniformity test
+(``pot_c``, :meth:`xarray.Dataset.azstats.uniformity_test`) and its PIT-ECDF
+plot (:func:`arviz_plots.plot_ecdf_pit`) apply without the tie corrections
+that raw discrete ranks would need.
+
+Cases (nodes of the returned tree):
+
+=============================  ===============================================  ==========
+case                           sampler                                          quantities
+=============================  ===============================================  ==========
+``exact``                      draws from the closed-form normal-gamma          M, lambda
+                               posterior (:func:`btlt_ppl.posterior`)
+``exact_misspecified``         the same without the shrinkage term of          M, lambda
+                               :math:`\beta'` (negative control)
+``nuts``                       NUTS on :func:`btlt_ppl.models.normal_gamma.     M, lambda
+                               normal_gamma_model`, thinned
+``task_identity``              categorical draws from the BTLT task posterior   T
+                               given target means drawn from the model it
+                               assumes (:func:`sample_target_means`)
+``task_identity_misspecified``  the same posterior computed as if each pair     T
+                               had ``OVERCONFIDENCE`` times its samples
+                               (negative control)
+=============================  ===============================================  ==========
+
+The task index is discrete: ties between a draw and the true task are broken
+uniformly at random, which makes the rank uniform on :math:`\{0..L\}` under the
+null (Talts et al., section 4.1 on discrete parameters). The task order is the
+library's, an arbitrary but fixed order, which is all the theorem needs.
+
+Gate: the ``pot_c`` p-value is above ``LEVEL`` = 0.001 for every quantity of
+a correct case (false alarm 0.1 % per quantity, about 0.5 % for the five of
+a run), and below it for some quantity of each negative control.
+
+Every replication is vectorised: exact and task cases with ``vmap``
+(``lax.map`` in batches for the task posterior, whose per-replication table is
+``[tasks, pairs]``), NUTS with one compiled :func:`~btlt_ppl.models.normal_gamma.sample_nuts`
+vmapped over keys and datasets, so nothing recompiles per replication.
+
+References
+----------
+S. Talts, M. Betancourt, D. Simpson, A. Vehtari and A. Gelman, "Validating
+Bayesian inference algorithms with simulation-based calibration",
+arXiv:1804.06788, 2018.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import arviz_plots as azp
+import arviz_stats  # noqa: F401  (registers the ``azstats`` accessor)
+import jax
+import jax.numpy as jnp
+import matplotlib
+import numpy as np
+import xarray as xr
+from tqdm import tqdm
+
+from btlt_ppl.localize import btlt_log_likelihood, log_task_posterior
+from btlt_ppl.models.normal_gamma import sample_nuts
+from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation._result import make_result, result_settings
+
+__all__ = [
+    "CASES",
+    "LEVEL",
+    "OVERCONFIDENCE",
+    "PRIOR",
+    "SIZES",
+    "TITLE",
+    "describe",
+    "plot",
+    "posterior_without_shrinkage",
+    "resolve_sizes",
+    "run",
+    "sample_target_means",
+]
+
+TITLE = "Simulation-based calibration: exact, NUTS and task-identity posteriors"
+
+#: Prior of the normal-gamma cases: E[lambda] = 1.5, so rewards have sd of
+#: order 1 and NUTS meets no funnel; it is the data-generating law.
+PRIOR = NormalGamma(0.0, 1.0, 3.0, 2.0)
+
+#: False-alarm rate of the uniformity test per quantity.
+LEVEL = 1e-3
+
+#: The task-identity negative control scores each pair as if it had this many
+#: times its samples: a posterior over-confident by a factor 2 in scale.
+OVERCONFIDENCE = 4.0
+
+CASES = ("exact", "exact_misspecified", "nuts", "task_identity", "task_identity_misspecified")
+_NEGATIVE = ("exact_misspecified", "task_identity_misspecified")
+_QUANTITIES = {"exact": ("M", "lambda"), "nuts": ("M", "lambda"), "task_identity": ("T",)}
+
+#: ``num_draws`` is L, the posterior draws per replication (ranks in 0..L);
+#: ``num_obs`` the rewards per normal-gamma dataset; NUTS keeps every
+#: ``nuts_thin``-th of ``num_draws * nuts_thin`` draws to make them nearly
+#: independent (Talts et al., section 5.1); ``num_visits`` pair visits, drawn
+#: uniformly over the pairs of the four-corner library, make one target.
+SIZES = {
+    "tiny": {
+        "num_exact": 1000,
+        "num_nuts": 24,
+        "num_task": 1000,
+        "num_draws": 99,
+        "num_obs": 8,
+        "nuts_warmup": 200,
+        "nuts_thin": 2,
+        "num_visits": 200,
+        "batch_size": 100,
+    },
+    "quick": {
+        "num_exact": 10_000,
+        "num_nuts": 100,
+        "num_task": 4000,
+        "num_draws": 99,
+        "num_obs": 8,
+        "nuts_warmup": 300,
+        "nuts_thin": 2,
+        "num_visits": 200,
+        "batch_size": 100,
+    },
+    "paper": {
+        "num_exact": 100_000,
+        "num_nuts": 1000,
+        "num_task": 20_000,
+        "num_draws": 99,
+        "num_obs": 8,
+        "nuts_warmup": 500,
+        "nuts_thin": 3,
+        "num_visits": 200,
+        "batch_size": 100,
+    },
+}
+
+
+def posterior_without_shrinkage(prior: NormalGamma, stats) -> NormalGamma:
+    r"""DeGroot's update with :math:`\tau n (\bar r - \theta)^2 / (2(\tau + n))` dropped from :math:`\beta'`.
+
+    A plausible transcription bug, kept as the negative control: it makes
+    :math:`\beta'` too small, so the posterior of :math:`\lambda` sits too high.
+    """
+    theta, tau, alpha, beta = prior
+    n, rbar, m2 = stats
+    return NormalGamma((tau * theta + n * rbar) / (tau + n), tau + n, alpha + n / 2, beta + m2 / 2)
+
+
+def _simulate_rewards(key, prior: NormalGamma, num_obs: int):
+    """``(M, lambda, rewards)`` from the normal-gamma model of SPEC section 2."""
+    key_lambda, key_mean, key_obs = jax.random.split(key, 3)
+    precision = jax.random.gamma(key_lambda, prior.alpha) / prior.beta
+    mean = prior.theta + jax.random.normal(key_mean) / jnp.sqrt(prior.tau * precision)
+    rewards = mean + jax.random.normal(key_obs, (num_obs,)) / jnp.sqrt(precision)
+    return mean, precision, rewards
+
+
+def _normal_gamma_draws(key, ng: NormalGamma, shape):
+    r"""Joint draws of ``shape``: :math:`\lambda \sim \mathrm{Gamma}(\alpha, \beta)`, :math:`M \mid \lambda \sim \mathcal N(\theta, 1/(\tau\lambda))`."""
+    key_lambda, key_mean = jax.random.split(key)
+    precision = jax.random.gamma(key_lambda, ng.alpha, shape) / ng.beta
+    mean = ng.theta + jax.random.normal(key_mean, shape) / jnp.sqrt(ng.tau * precision)
+    return mean, precision
+
+
+def _ranks(true_values, draws):
+    """``#{l : draw_l < true}`` for each quantity (stacked on the first axis)."""
+    return jnp.stack([jnp.sum(d < t) for t, d in zip(true_values, draws)])
+
+
+@partial(jax.jit, static_argnames=("posterior_fns", "num_replications", "num_obs", "num_draws"))
+def _exact_ranks(key, prior, posterior_fns, num_replications, num_obs, num_draws):
+    """Ranks ``[fns, replications, (M, lambda)]``; every posterior sees the same datasets."""
+    key_data, key_post = jax.random.split(key)
+    keys = jax.random.split(key_data, num_replications)
+    mean, precision, rewards = jax.vmap(lambda k: _simulate_rewards(k, prior, num_obs))(keys)
+    stats = reward_stats(rewards)
+    post = NormalGamma(*(jnp.stack(x)[..., None] for x in zip(*(fn(prior, stats) for fn in posterior_fns))))
+    # One gamma call over [fns, replications, L] vectorises the rejection
+    # sampler (and compiles once) where a vmap per replication or posterior would not.
+    draws = _normal_gamma_draws(key_post, post, (len(posterior_fns), num_replications, num_draws))
+    return jnp.stack([jnp.sum(d < t[:, None], axis=-1) for t, d in zip((mean, precision), draws)], axis=-1)
+
+
+@partial(jax.jit, static_argnames=("num_obs", "num_draws", "num_warmup", "thin"))
+def _nuts_ranks(keys, prior, num_obs, num_draws, num_warmup, thin):
+    def one(key):
+        key_data, key_post = jax.random.split(key)
+        mean, precision, rewards = _simulate_rewards(key_data, prior, num_obs)
+        samples = sample_nuts(
+            key_post, prior, rewards, num_warmup=num_warmup, num_samples=num_draws * thin, num_chains=1
+        )
+        draws = (samples["mean"][0, ::thin], samples["precision"][0, ::thin])
+        return _ranks((mean, precision), draws), jnp.sum(samples["diverging"])
+
+    return jax.vmap(one)(keys)
+
+
+def sample_target_means(key, library: NormalGamma, task, count):
+    r"""Target per-pair means from the generative model that BTLT assumes (SPEC section 3).
+
+    .. math::
+
+        \theta_{k,p} \mid T = i \sim t_{2\alpha_{ip}}\!\left(\theta_{ip},\
+        \sqrt{\beta_{ip} / (\alpha_{ip} n_p)}\right),
+
+    the law of the mean of :math:`n_p` rewards of task :math:`i` with its
+    precision integrated out. Unvisited pairs (:math:`n_p = 0`) get a draw as
+    if :math:`n_p = 1`; BTLT ignores them.
+
+    Parameters
+    ----------
+    key : jax.random key
+    library : NormalGamma
+        ``[n_tasks, *pair_shape]`` library posteriors.
+    task : int array
+        :math:`i`, the true task.
+    count : array
+        :math:`n_p`, broadcasting to ``pair_shape``.
+
+    Returns
+    -------
+    array
+        ``pair_shape`` target means :math:`\theta_{k,p}`.
+    """
+    theta, _, alpha, beta = (jnp.asarray(x)[task] for x in library)
+    n = jnp.maximum(count, 1)
+    return theta + jnp.sqrt(beta / (alpha * n)) * jax.random.t(key, 2 * alpha, jnp.shape(theta))
+
+
+def _as_target(target_mean) -> NormalGamma:
+    """A target whose :math:`E[M_k]` is ``target_mean``; BTLT reads only ``theta``."""
+    ones = jnp.ones_like(target_mean)
+    return NormalGamma(target_mean, ones, ones, ones)
+
+
+@partial(jax.jit, static_argnames=("num_visits", "num_draws", "batch_size"))
+def _task_ranks(keys, library, count_scale, num_visits, num_draws, batch_size):
+    num_tasks, num_pairs = library.theta.shape
+    log_prior = jnp.zeros(num_tasks, library.theta.dtype)
+
+    def one(key):
+        key_task, key_visit, key_mean, key_draw, key_tie = jax.random.split(key, 5)
+        task = jax.random.categorical(key_task, log_prior)
+        # Only visited pairs enter the likelihood, so the replication works on
+        # the (at most num_visits) distinct ones; padding entries get count 0.
+        visits = jax.random.randint(key_visit, (num_visits,), 0, num_pairs)
+        pairs, count = jnp.unique(visits, return_counts=True, size=num_visits, fill_value=-1)
+        count = jnp.where(pairs >= 0, count, 0).astype(library.theta.dtype)
+        visited = NormalGamma(*(x[:, jnp.maximum(pairs, 0)] for x in library))
+        means = sample_target_means(key_mean, visited, task, count)
+        log_lik = btlt_log_likelihood(visited, _as_target(means), count * count_scale)
+        draws = jax.random.categorical(key_draw, log_task_posterior(log_lik, log_prior), shape=(num_draws,))
+        ties = jnp.sum(draws == task)
+        return (jnp.sum(draws < task) + jax.random.randint(key_tie, (), 0, ties + 1))[None]
+
+    return jax.lax.map(one, keys, batch_size=batch_size)
+
+
+def _flat_library(library) -> NormalGamma:
+    post = library.posterior
+    return NormalGamma(*(jnp.asarray(x).reshape(library.num_tasks, -1) for x in post))
+
+
+def _pit(key, ranks, num_draws):
+    """Randomised PIT ``(r + v)/(L + 1)``, exactly uniform when ``r`` is uniform on ``0..L``."""
+    return (ranks + np.asarray(jax.random.uniform(key, ranks.shape))) / (num_draws + 1)
+
+
+def _pvalues(pit: xr.Dataset) -> xr.Dataset:
+    p_values, _, _ = pit.azstats.uniformity_test(dim=["replication"], method="pot_c")
+    return p_values
+
+
+def _case_tree(key, ranks: np.ndarray, quantities, num_draws: int) -> xr.DataTree:
+    dims = ("replication",)
+    ranks = np.asarray(ranks)
+    pit = _pit(key, ranks, num_draws)
+    attrs = {"num_draws": num_draws}
+    return xr.DataTree.from_dict(
+        {
+            "prior_sbc": xr.Dataset({q: (dims, ranks[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
+            "pit": xr.Dataset({q: (dims, pit[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
+        }
+    )
+
+
+def resolve_sizes(table: dict, profile: str, overrides: dict) -> dict:
+    """The sizes of ``profile`` in a suite's ``SIZES`` ``table``, with ``overrides`` replacing entries.
+
+    Raises
+    ------
+    ValueError
+        For a profile not in ``table`` or an override that names no size.
+    """
+    if profile not in table:
+        raise ValueError(f"profile must be one of {tuple(table)}; got {profile!r}")
+    unknown = set(overrides) - set(table[profile])
+    if unknown:
+        raise ValueError(f"unknown size overrides {sorted(unknown)}; allowed: {sorted(table[profile])}")
+    return {**table[profile], **overrides}
+
+
+def _check_sizes(profile: str, overrides: dict) -> dict:
+    sizes = resolve_sizes(SIZES, profile, overrides)
+    for name, value in sizes.items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    return {k: int(v) for k, v in sizes.items()}
+
+
+def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.DataTree:
+    """Run the five SBC cases (module docstring).
+
+    Parameters
+    ----------
+    profile : {"tiny", "quick", "paper"}
+        Sizes from :data:`SIZES`.
+    seed : int
+        ``key(seed)`` is split into keys for the exact, NUTS and task cases and
+        the PIT jitter. The two exact cases see the same datasets, and so do
+        the two task cases, so each negative control differs from its correct
+        case only in the posterior.
+    progress : bool
+        Show a progress bar over the three samplers.
+    **overrides
+        Replace entries of the profile's sizes.
+
+    Returns
+    -------
+    xarray.DataTree
+        The root is the labelled summary: ``p_value`` and ``mean_pit`` over
+        ``test`` (``case/quantity``), ``num_replications`` over ``case``,
+        ``num_divergent`` (NUTS) and the checks ``<case>_uniform`` and
+        ``<negative case>_flagged``. Node ``<case>`` holds ``prior_sbc``
+        (integer ranks over ``replication``, ``attrs["num_draws"]`` = L) and
+        ``pit`` (the randomised PIT values).
+
+    Raises
+    ------
+    ValueError
+        For an unknown profile or override, or a size that is not an integer >= 1.
+    """
+    sizes = _check_sizes(profile, overrides)
+    prior = NormalGamma(*(jnp.asarray(x, dtype=jnp.result_type(float)) for x in PRIOR))
+    library = _flat_library(four_corner_library())
+    num_draws = sizes["num_draws"]
+
+    key_exact, key_nuts, key_task, key_pit = jax.random.split(jax.random.key(seed), 4)
+    ranks = {}
+    with tqdm(total=3, desc="sbc", disable=not progress) as bar:
+        exact = _exact_ranks(
+            key_exact,
+            prior,
+            (posterior, posterior_without_shrinkage),
+            sizes["num_exact"],
+            sizes["num_obs"],
+            num_draws,
+        )
+        ranks["exact"], ranks["exact_misspecified"] = np.asarray(exact)
+        bar.update()
+        nuts, divergent = _nuts_ranks(
+            jax.random.split(key_nuts, sizes["num_nuts"]),
+            prior,
+            sizes["num_obs"],
+            num_draws,
+            sizes["nuts_warmup"],
+            sizes["nuts_thin"],
+        )
+        ranks["nuts"] = np.asarray(nuts)
+        bar.update()
+        keys = jax.random.split(key_task, sizes["num_task"])
+        for case, scale in (("task_identity", 1.0), ("task_identity_misspecified", OVERCONFIDENCE)):
+            ranks[case] = np.asarray(
+                _task_ranks(keys, library, scale, sizes["num_visits"], num_draws, sizes["batch_size"])
+            )
+        bar.update()
+
+    nodes, tests, p_values, mean_pits = {}, [], [], []
+    for j, case in enumerate(CASES):
+        quantities = _QUANTITIES[case.removesuffix("_misspecified")]
+        nodes[case] = tree = _case_tree(jax.random.fold_in(key_pit, j), ranks[case], quantities, num_draws)
+        pv = _pvalues(tree["pit"].to_dataset())
+        tests += [f"{case}/{q}" for q in quantities]
+        p_values += [float(pv[q]) for q in quantities]
+        mean_pits += [float(tree["pit"][q].mean()) for q in quantities]
+
+    p_by_case = {case: [p for t, p in zip(tests, p_values) if t.split("/")[0] == case] for case in CASES}
+    checks = {f"{case}_uniform": min(p_by_case[case]) > LEVEL for case in CASES if case not in _NEGATIVE} | {
+        f"{case}_flagged": min(p_by_case[case]) <= LEVEL for case in _NEGATIVE
+    }
+    data_vars = {
+        "p_value": (("test",), np.array(p_values)),
+        "mean_pit": (("test",), np.array(mean_pits)),
+        "num_replications": (("case",), np.array([ranks[case].shape[0] for case in CASES])),
+        "num_divergent": ((), int(np.sum(divergent))),
+    }
+    settings = dict(
+        profile=profile,
+        seed=seed,
+        level=LEVEL,
+        overconfidence=OVERCONFIDENCE,
+        prior=dict(zip(NormalGamma._fields, (float(v) for v in PRIOR))),
+        library="four_corner_library(slip=0.01, num_tasks=14, samples_per_pair=10000, seed=0)",
+        uniformity_test="arviz_stats pot_c on randomised PIT (r + v)/(L + 1)",
+        **sizes,
+    )
+    summary = make_result("sbc", data_vars, checks, settings, coords={"test": tests, "case": list(CASES)})
+    return xr.DataTree.from_dict({"/": summary, **{case: tree for case, tree in nodes.items()}})
+
+
+def plot(result: xr.DataTree) -> dict:
+    """PIT-ECDF with simultaneous bands (ArviZ ``plot_ecdf_pit``) for every case, from the saved result."""
+    matplotlib.use("Agg")
+    figures = {}
+    for case in CASES:
+        pc = azp.plot_ecdf_pit(result[case], group="pit", sample_dims=["replication"], backend="matplotlib")
+        fig = pc.viz["figure"].item()
+        fig.suptitle(f"SBC {case}: PIT-ECDF minus uniform ({result[case]['pit'].sizes['replication']} reps)")
+        figures[f"sbc_{case}"] = fig
+    return figures
+
+
+def describe(result: xr.DataTree) -> str:
+    """One paragraph: which cases are uniform and whether the negative controls are caught."""
+    summary = result.to_dataset()
+    settings = result_settings(summary)
+    parts = []
+    for test, p in zip(summary.test.values, summary.p_value.values):
+        parts.append(f"{test}: p = {p:.3g}")
+    failed = [str(c) for c, ok in zip(summary.check.values, summary.check_passed.values) if not ok]
+    verdict = "All checks hold" if not failed else f"Failing: {', '.join(failed)}"
+    return (
+        f"Ranks of the true value among L = {settings['num_draws']} posterior draws, as randomised PIT, "
+        f"tested for uniformity with ArviZ's pot_c at level {settings['level']}: "
+        + "; ".join(parts)
+        + f". {verdict}. The correct posteriors (exact, NUTS, BTLT task identity under its own "
+        "generative model) should be uniform; the posterior without the shrinkage term and the "
+        f"task posterior with {settings['overconfidence']:g}x the samples must be flagged."
+    )
