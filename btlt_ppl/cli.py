@@ -71,22 +71,41 @@ def report(
     seed: int = typer.Option(0, help="Seeds every suite; the same seed gives identical numbers."),
     force: bool = typer.Option(False, help="Replace an existing report folder."),
     suite: list[str] = typer.Option(None, help="Run only these suites (repeatable); default all."),
+    scheduler: str | None = typer.Option(
+        None, metavar="ADDRESS", help="Run the sweeps on this Dask scheduler (tcp://host:8786)."
+    ),
+    dask_local: int | None = typer.Option(
+        None, metavar="N", help="Run the sweeps on a LocalCluster of N single-threaded worker processes."
+    ),
+    resume: bool = typer.Option(False, help="Reuse the sweep chunks that an interrupted run left beside OUT."),
 ) -> None:
     """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
     Exit 1 when a check fails, 2 when the report cannot be written as asked.
     The folder is built beside OUT and renamed into place: an error or Ctrl-C
-    leaves the previous report (or nothing), never a half-written one.
+    leaves the previous report (or nothing), never a half-written one. Sweep
+    chunks are kept in .OUT.chunks beside it until the report is complete, so
+    --resume recomputes only what an interrupted run had not finished; the
+    numbers do not depend on --scheduler, --dask-local or --resume.
     """
     from btlt_ppl.report import ReportError, build_report, summary_table
 
     try:
-        outcomes = build_report(out, profile=profile, seed=seed, force=force, suites=suite or None)
+        outcomes = build_report(
+            out,
+            profile=profile,
+            seed=seed,
+            force=force,
+            suites=suite or None,
+            scheduler=scheduler,
+            dask_local=dask_local,
+            resume=resume,
+        )
     except ReportError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
     except KeyboardInterrupt:
-        typer.echo("interrupted: no report written", err=True)
+        typer.echo("interrupted: no report written (finished sweep chunks are kept for --resume)", err=True)
         raise typer.Exit(130) from None
     typer.echo(summary_table(outcomes))
     typer.echo(f"report written to {out / 'index.html'}")

@@ -12,6 +12,12 @@ Every suite module follows one contract: ``SIZES`` (per profile), ``TITLE``,
 ``run(profile, seed, progress) -> Dataset | DataTree`` with named checks
 (:mod:`btlt_ppl.validation._result`), ``plot(result) -> {name: Figure}``
 drawing only from the result, and optionally ``describe(result) -> str``.
+A suite whose ``run`` takes ``runner`` gets a
+:class:`~btlt_ppl.distributed.SweepRunner`: its sweeps then run on the Dask
+cluster of ``scheduler`` or ``dask_local``, and their chunks are stored, as
+they finish, in ``.<out>.chunks/`` beside the report, kept until the report is
+complete, so that ``resume=True`` after a crash or Ctrl-C recomputes only the
+missing chunks.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import base64
 import html
 import importlib
+import inspect
 import json
 import os
 import platform
@@ -100,7 +107,9 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _run_suite(name: str, module_name: str, profile: str, seed: int, build: Path, progress: bool) -> SuiteOutcome:
+def _run_suite(
+    name: str, module_name: str, profile: str, seed: int, build: Path, progress: bool, runner=None
+) -> SuiteOutcome:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,7 +119,8 @@ def _run_suite(name: str, module_name: str, profile: str, seed: int, build: Path
 
     module = importlib.import_module(module_name)
     start = time.perf_counter()
-    result = module.run(profile, seed=seed, progress=progress)
+    sweeps = {"runner": runner} if "runner" in inspect.signature(module.run).parameters else {}
+    result = module.run(profile, seed=seed, progress=progress, **sweeps)
     wall = time.perf_counter() - start
     path = save_result(result, build / f"{name}.nc")
     saved = load_result(path)
@@ -192,6 +202,9 @@ def build_report(
     force: bool = False,
     suites=None,
     progress: bool = True,
+    scheduler: str | None = None,
+    dask_local: int | None = None,
+    resume: bool = False,
 ) -> list[SuiteOutcome]:
     """Run the suites and write the report folder ``out`` atomically.
 
@@ -209,6 +222,17 @@ def build_report(
         Replace an existing ``out``.
     suites : sequence of str, optional
         A subset of :data:`SUITES` (default all).
+    progress : bool
+        Print progress.
+    scheduler : str, optional
+        Address of a Dask scheduler (``"tcp://host:8786"``) to run the suites'
+        sweeps on.
+    dask_local : int, optional
+        Start a ``LocalCluster`` of that many single-threaded worker processes
+        for the sweeps instead. Without either, sweeps run in-process.
+    resume : bool
+        Reuse the chunks that an interrupted run with the same settings left
+        in ``.<out>.chunks/``.
 
     Returns
     -------
@@ -218,7 +242,8 @@ def build_report(
     ------
     ReportError
         For an unknown profile or suite, an existing ``out`` without
-        ``force``, or an unwritable destination; nothing is written then.
+        ``force``, an unwritable destination, both ``scheduler`` and
+        ``dask_local``, or Dask missing for them; nothing is written then.
     """
     if profile not in PROFILES:
         raise ReportError(f"profile must be one of {PROFILES}; got {profile!r}")
@@ -228,19 +253,36 @@ def build_report(
         raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
+    from btlt_ppl.distributed import SweepRunner, dask_client
+
+    if scheduler is not None and dask_local is not None:
+        raise ReportError("give --scheduler or --dask-local, not both")
+    if dask_local is not None and (isinstance(dask_local, bool) or int(dask_local) != dask_local or dask_local < 1):
+        raise ReportError(f"dask_local must be an integer >= 1; got {dask_local!r}")
+    if scheduler is not None or dask_local is not None:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            raise ReportError("--scheduler and --dask-local need Dask: pip install 'btlt-ppl[dask]'") from None
     out = Path(out)
     _check_destination(out, force)
+    store = out.resolve().parent / f".{out.name}.chunks"
     build = Path(tempfile.mkdtemp(prefix=f".{out.name}.building.", dir=out.resolve().parent))
     try:
         start = time.perf_counter()
         outcomes = []
-        for name in names:
-            if progress:
-                print(f"[btlt report] {name} ...", flush=True)
-            outcomes.append(_run_suite(name, SUITES[name], profile, int(seed), build, progress))
-            if progress:
-                o = outcomes[-1]
-                print(f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s", flush=True)
+        with dask_client(scheduler, dask_local) as client:
+            runner = SweepRunner(client=client, store=store, resume=resume, progress=progress)
+            for name in names:
+                if progress:
+                    print(f"[btlt report] {name} ...", flush=True)
+                outcomes.append(_run_suite(name, SUITES[name], profile, int(seed), build, progress, runner))
+                if progress:
+                    o = outcomes[-1]
+                    print(
+                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s",
+                        flush=True,
+                    )
         total = time.perf_counter() - start
         versions = _versions()
         summary = {
@@ -267,6 +309,8 @@ def build_report(
     except BaseException:
         shutil.rmtree(build, ignore_errors=True)
         raise
+    # Complete: every chunk is merged into its suite's netCDF result.
+    shutil.rmtree(store, ignore_errors=True)
     return outcomes
 
 

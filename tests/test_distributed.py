@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from functools import partial
 from pathlib import Path
 
@@ -61,8 +62,14 @@ def _ranks(keys, tau, num_obs, num_draws):
     return jax.vmap(one)(keys)
 
 
-def sbc_chunk(tau, replications, seed, log=None, delay=0.0):
-    """Ranks of M and the posterior mean per replication; log the chunk once computed."""
+def sbc_chunk(tau, replications, seed, log=None, delay=0.0, interrupt_at=None):
+    """Ranks of M and the posterior mean per replication; log the chunk once computed.
+
+    ``interrupt_at``: raise ``KeyboardInterrupt`` (a Ctrl-C) in the chunk that
+    starts at that replication, of the first setting.
+    """
+    if interrupt_at == replications[0] and tau == 0.5:
+        raise KeyboardInterrupt
     rank, theta = _ranks(replication_keys(seed, jnp.asarray(replications)), tau, NUM_OBS, NUM_DRAWS)
     time.sleep(delay)
     if log is not None:
@@ -74,10 +81,12 @@ def sbc_chunk(tau, replications, seed, log=None, delay=0.0):
     )
 
 
-def make_sweep(chunk_size=8, num_replications=NUM_REPLICATIONS, log=None, delay=0.0, seed=3):
+def make_sweep(
+    chunk_size=8, num_replications=NUM_REPLICATIONS, log=None, delay=0.0, seed=3, interrupt_at=None
+):
     return Sweep(
         name="sbc_test",
-        chunk_fn=partial(sbc_chunk, log=log, delay=delay),
+        chunk_fn=partial(sbc_chunk, log=log, delay=delay, interrupt_at=interrupt_at),
         num_replications=num_replications,
         chunk_size=chunk_size,
         seed=seed,
@@ -138,9 +147,9 @@ def test_result_is_identical_whatever_the_chunking(reference, chunk_size):
 
 def test_stored_result_is_identical_to_the_in_memory_one(reference, tmp_path):
     xr.testing.assert_identical(run_sweep(make_sweep(chunk_size=8), store=tmp_path), reference)
-    assert sorted(p.name for p in (tmp_path / "sbc_test").iterdir()) == [
-        f"{i:06d}.nc" for i in range(6)
-    ] + ["plan.json"]
+    assert sorted(p.name for p in (tmp_path / "sbc_test").iterdir()) == [f"{i:06d}.nc" for i in range(6)] + [
+        "plan.json"
+    ]
 
 
 def test_local_cluster_of_two_workers_equals_in_process_run(client, reference, tmp_path):
@@ -165,9 +174,7 @@ def test_killed_worker_is_replaced_and_the_result_is_unchanged(client, reference
     thread.join(TIMEOUT)
     assert not thread.is_alive(), "the sweep did not finish after a worker was killed"
     xr.testing.assert_identical(box["result"], reference)
-    assert len(logged(log)) < 2 * 12, (
-        "killed worker: far more recomputation than the chunks it held"
-    )
+    assert len(logged(log)) < 2 * 12, "killed worker: far more recomputation than the chunks it held"
     client.wait_for_workers(2, timeout=TIMEOUT)
     assert victim not in client.run(os.getpid).values()
 
@@ -200,9 +207,7 @@ def test_killed_driver_resumes_without_recomputing_a_stored_chunk(reference, tmp
     result = run_sweep(make_sweep(chunk_size=4, log=log), store=store, resume=True)
     xr.testing.assert_identical(result, reference)
     resumed = logged(log)[len(before) :]
-    assert len(resumed) == 12 - len(stored), (
-        "resume recomputed a stored chunk or skipped a missing one"
-    )
+    assert len(resumed) == 12 - len(stored), "resume recomputed a stored chunk or skipped a missing one"
     # At most the chunk in flight when the driver died is computed twice.
     assert len(set(before) & set(resumed)) <= 1
     assert len(set(before) | set(resumed)) == 12
@@ -246,8 +251,44 @@ def test_resume_without_a_store_and_two_executors_are_rejected():
 
 
 def test_chunk_of_the_wrong_length_is_reported():
-    sweep = make_sweep()._replace(
-        chunk_fn=lambda s, r, seed: xr.Dataset({"x": ("replication", np.zeros(3))})
-    )
+    sweep = make_sweep()._replace(chunk_fn=lambda s, r, seed: xr.Dataset({"x": ("replication", np.zeros(3))}))
     with pytest.raises(ValueError, match="replication of length 8"):
         run_sweep(sweep)
+
+
+def _sweep_suite(log, interrupt_at=None):
+    """A report suite whose ``run`` takes a runner and runs the test sweep through it."""
+    from btlt_ppl.validation._result import make_result
+
+    def run(profile, seed=0, progress=True, runner=None):
+        ds = runner(make_sweep(chunk_size=4, log=log, interrupt_at=interrupt_at))
+        return make_result("sweep", dict(ds.data_vars), {"ran": True}, {}, coords=ds.coords)
+
+    return types.SimpleNamespace(SIZES={}, TITLE="sweep", run=run, plot=lambda result: {})
+
+
+def test_interrupted_report_resumes_from_its_chunk_store(reference, tmp_path, monkeypatch):
+    from btlt_ppl import report
+    from btlt_ppl.validation._result import load_result
+
+    log, out = tmp_path / "log", tmp_path / "report"
+    monkeypatch.setattr(report, "SUITES", {"sweep": "sweep_suite"})
+    monkeypatch.setitem(sys.modules, "sweep_suite", _sweep_suite(log, interrupt_at=12))
+    with pytest.raises(KeyboardInterrupt):
+        report.build_report(out, profile="tiny", progress=False)
+    store = tmp_path / ".report.chunks" / "sbc_test"
+    assert not out.exists() and len(list(store.glob("*.nc"))) == 3 == len(logged(log))
+
+    monkeypatch.setitem(sys.modules, "sweep_suite", _sweep_suite(log))
+    report.build_report(out, profile="tiny", progress=False, resume=True)
+    assert len(logged(log)) == 12 and len(set(logged(log))) == 12, "a stored chunk was recomputed"
+    assert not store.parent.exists(), "the chunk store outlived the complete report"
+    saved = load_result(out / "sweep.nc")
+    xr.testing.assert_identical(saved[list(reference.data_vars)].drop_attrs(), reference.drop_attrs())
+
+
+def test_report_refuses_two_clusters():
+    from btlt_ppl.report import ReportError, build_report
+
+    with pytest.raises(ReportError, match="not both"):
+        build_report("unused", scheduler="tcp://127.0.0.1:1", dask_local=2)
