@@ -68,6 +68,7 @@ import jax.numpy as jnp
 import matplotlib
 import numpy as np
 import xarray as xr
+from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
 from btlt_ppl.localize import btlt_log_likelihood, log_task_posterior
@@ -103,6 +104,10 @@ LEVEL = 1e-3
 #: The task-identity negative control scores each pair as if it had this many
 #: times its samples: a posterior over-confident by a factor 2 in scale.
 OVERCONFIDENCE = 4.0
+
+#: Simultaneous coverage of the plotted PIT-ECDF band and the simulations behind it.
+BAND_PROB = 0.99
+BAND_SIMULATIONS = 500
 
 CASES = ("exact", "exact_misspecified", "nuts", "task_identity", "task_identity_misspecified")
 _NEGATIVE = ("exact_misspecified", "task_identity_misspecified")
@@ -425,13 +430,27 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
 
 
 def plot(result: xr.DataTree) -> dict:
-    """PIT-ECDF with simultaneous bands (ArviZ ``plot_ecdf_pit``) for every case, from the saved result."""
+    """PIT-ECDF of every case (ArviZ ``plot_ecdf_pit``) with 99 % simultaneous bands, from the saved result.
+
+    ``plot_ecdf_pit`` marks the points that drive its ``pot_c`` p-value (the
+    suite's gate). Its band-drawing ``"envelope"`` method fails in the
+    installed arviz-plots (it passes a DataArray to ``np.linspace``), so the
+    same band, :func:`arviz_stats.ecdf_utils.ecdf_pit` (Säilynoja et al. 2022,
+    valid for the independent PIT values of SBC), is drawn onto each panel.
+    """
     matplotlib.use("Agg")
-    figures = {}
+    figures, bands = {}, {}
     for case in CASES:
+        num = result[case]["pit"].sizes["replication"]
         pc = azp.plot_ecdf_pit(result[case], group="pit", sample_dims=["replication"], backend="matplotlib")
+        # The band depends only on the number of replications; cases share it.
+        if num not in bands:
+            bands[num] = ecdf_pit(np.linspace(0, 1, num), BAND_PROB, n_simulations=BAND_SIMULATIONS)
+        x, _, lower, upper = bands[num]
+        for ax in pc.viz["figure"].item().axes:
+            ax.fill_between(x, lower - x, upper - x, step="post", color="grey", alpha=0.25, linewidth=0)
         fig = pc.viz["figure"].item()
-        fig.suptitle(f"SBC {case}: PIT-ECDF minus uniform ({result[case]['pit'].sizes['replication']} reps)")
+        fig.suptitle(f"SBC {case}: PIT-ECDF minus uniform, {num} replications, {BAND_PROB:.0%} band", y=1.04)
         figures[f"sbc_{case}"] = fig
     return figures
 
