@@ -31,7 +31,10 @@ four-corner suite (14 tasks, thoroughly learned libraries from
 
 Every run is one jitted :func:`~btlt_ppl.rollout.localization_scan`, vmapped over
 runs; all three methods share it. The figures of merit are reduced inside the
-jit, so memory grows with ``seed_chunk``, not with ``num_seeds``.
+jit, so memory grows with ``seed_chunk``, not with ``num_seeds``. The runs are a
+:class:`~btlt_ppl.distributed.Sweep` over slips in chunks of ``seed_chunk``
+runs, run in-process or on a Dask cluster by ``runner``; run :math:`j` has its
+own key, so the result does not depend on the chunking.
 
 Checks are the parts of the claim that hold for a correct implementation
 (rewards are normal exactly at slip 0; the normality test rejects the
@@ -55,10 +58,10 @@ from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
 from matplotlib.figure import Figure
 from scipy import stats
-from tqdm.auto import tqdm
 
 from btlt_ppl.envs.exact import reward_moments, reward_outcomes
 from btlt_ppl.envs.grid import FORWARD, NUM_ACTIONS, NUM_OUTCOMES, WALL_REWARD, EnvParams
+from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
 from btlt_ppl.library import TaskLibrary
 from btlt_ppl.rollout import localization_scan, make_localizer
 
@@ -334,33 +337,40 @@ def _non_normality(library: TaskLibrary, rng: np.random.Generator, num_samples: 
     }
 
 
-def _localization(library: TaskLibrary, keys, sizes: dict, progress_bar) -> dict:
-    num_seeds, chunk = sizes["num_seeds"], sizes["seed_chunk"]
-    targets = np.arange(num_seeds) % library.num_tasks
-    localizer = make_localizer(library)
-    budget_index = jnp.asarray(sizes["budgets"]) - 1
-    curve_index = jnp.asarray(curve_steps(sizes["num_steps"], sizes["num_curve_points"])) - 1
-    parts = []
-    for start in range(0, num_seeds, chunk):
-        run_targets = targets[start : start + chunk]
-        params = target_params(library, run_targets)
-        parts.append(
-            jax.device_get(
-                _localization_metrics(
-                    keys[start : start + chunk],
-                    params,
-                    jnp.asarray(run_targets),
-                    localizer,
-                    library.world,
-                    sizes["num_steps"],
-                    budget_index,
-                    curve_index,
-                )
-            )
+#: Dimensions of the per-run outputs of :func:`_localization_metrics` in a chunk.
+_METRIC_DIMS = {
+    "correct_at": ("technique", "replication", "budget"),
+    "confident_at": ("technique", "replication", "budget"),
+    "correct_curve": ("technique", "replication", "curve_step"),
+    "confident_curve": ("technique", "replication", "curve_step"),
+    "steps_to_settle": ("technique", "replication"),
+    "steps_to_confident": ("technique", "replication"),
+    "num_swings": ("technique", "replication"),
+}
+
+
+def _slip_chunk(slip, replications, seed, sizes) -> xr.Dataset:
+    """Runs ``replications`` (target ``j mod 14``) at ``slip``: the chunk function of the slip sweep.
+
+    Run :math:`j` explores with key ``fold_in(fold_in(key(seed), 5), j)`` at
+    every slip (common random numbers).
+    """
+    library = _library(slip)
+    keys = replication_keys(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), jnp.asarray(replications))
+    targets = np.asarray(replications) % library.num_tasks
+    metrics = jax.device_get(
+        _localization_metrics(
+            keys,
+            target_params(library, targets),
+            jnp.asarray(targets),
+            make_localizer(library),
+            library.world,
+            sizes["num_steps"],
+            jnp.asarray(sizes["budgets"]) - 1,
+            jnp.asarray(curve_steps(sizes["num_steps"], sizes["num_curve_points"])) - 1,
         )
-        progress_bar.update(1)
-    # Runs are axis 1 of every output ([technique, run, ...]).
-    return {name: np.concatenate([p[name] for p in parts], axis=1) for name in parts[0]}
+    )
+    return xr.Dataset({k: (_METRIC_DIMS[k], v) for k, v in metrics.items()})
 
 
 def _claims(correct_rate, median_settle) -> np.ndarray:
@@ -403,7 +413,13 @@ def _checks(ds: xr.Dataset) -> dict[str, bool]:
     }
 
 
-def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.Dataset:
+def run(
+    profile: str = "quick",
+    seed: int = 0,
+    progress: bool = True,
+    runner: SweepRunner | None = None,
+    **overrides,
+) -> xr.Dataset:
     """Run the slip suite.
 
     Parameters
@@ -412,10 +428,14 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         Sizes from :data:`SIZES`.
     seed : int
         Seeds the exploration keys (run ``j`` uses
-        ``split(fold_in(key(seed), 5), num_seeds)[j]`` at every slip) and the
+        ``fold_in(fold_in(key(seed), 5), j)`` at every slip) and the
         normality samples. The libraries are the shared ones of seed 0.
     progress : bool
-        Show a progress bar over slips and seed chunks.
+        Show a progress bar over slips and seed chunks (with the default ``runner``).
+    runner : SweepRunner, optional
+        Runs the chunks of (slip, ``seed_chunk`` runs) (in-process by default;
+        a Dask client, a chunk store and resume through
+        :class:`~btlt_ppl.distributed.SweepRunner`).
     **overrides
         Replace entries of ``SIZES[profile]`` (``slips``, ``num_seeds``,
         ``num_steps``, ``budgets``, ``seed_chunk``, ``num_normality_samples``,
@@ -436,18 +456,25 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     _check_count("seed", seed, 0)
     slips = sizes["slips"]
-    keys = jax.random.split(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), sizes["num_seeds"])
-    num_chunks = -(-sizes["num_seeds"] // sizes["seed_chunk"])
-    per_slip_normal, per_slip_loc = [], []
-    with tqdm(total=len(slips) * num_chunks, desc="slip suite", disable=not progress) as bar:
-        for i, slip in enumerate(slips):
-            library = _library(slip)
-            rng = np.random.default_rng([seed, _NORMALITY_TAG, i])
-            per_slip_normal.append(_non_normality(library, rng, sizes["num_normality_samples"]))
-            per_slip_loc.append(_localization(library, keys, sizes, bar))
+    runner = SweepRunner(progress=progress) if runner is None else runner
+    per_slip_normal = []
+    for i, slip in enumerate(slips):
+        rng = np.random.default_rng([seed, _NORMALITY_TAG, i])
+        per_slip_normal.append(_non_normality(_library(slip), rng, sizes["num_normality_samples"]))
     normal = {k: np.stack([d[k] for d in per_slip_normal]) for k in per_slip_normal[0]}
+    sweep = Sweep(
+        name="slip",
+        chunk_fn=partial(_slip_chunk, sizes=sizes),
+        num_replications=sizes["num_seeds"],
+        chunk_size=sizes["seed_chunk"],
+        seed=seed,
+        settings=tuple(slips),
+        setting_dim="slip",
+        config=sizes,
+    )
+    per_run = runner(sweep)
     # [technique, slip, run, ...]
-    loc = {k: np.stack([d[k] for d in per_slip_loc], axis=1) for k in per_slip_loc[0]}
+    loc = {k: per_run[k].transpose("technique", "slip", "replication", ...).values for k in _METRIC_DIMS}
     is_bayes = np.array([m in PROBABILISTIC for m in METHODS])[:, None, None]
 
     correct_rate = loc["correct_at"].mean(axis=2)
