@@ -1,0 +1,338 @@
+r"""Novelty detection methods compared: the paper's z-test, Bonferroni, and the Bayesian :math:`T_{n+1}` (SPEC section 7).
+
+Three methods, each with one level :math:`c` swept over :data:`LEVELS`:
+
+- ``paper_z``: the paper's rule, some tested pair with
+  :math:`|z| > \Phi^{-1}((1 + c)/2)` (``min_samples`` 7);
+- ``bonferroni``: some tested pair with Student-t :math:`p_t \le (1 - c)/P`,
+  the running test of the anytime localizer at the fixed :math:`m = P`
+  (Holm's global decision is the same at the same :math:`m`);
+- ``bayes``: :math:`P(T_{n+1} \mid \mathrm{data}) > c`
+  (:meth:`~btlt_ppl.localize.Localizer.prob_novel`).
+
+**Grid world** (four-corner suite, random exploration, pair-keyed): run
+``j`` targets library task ``j mod n``; the same actions and reward noise
+(common random numbers) are fed once as the library task (**in library**:
+any flag is a false novelty) and once as that task with every goal mean
+raised by ``shift_sd`` goal standard deviations (**novel**: a flag is a
+detection). Per method and level: the fraction of runs flagged at each
+curve step (false-novelty rate and detection rate over time), the fraction
+flagged at least once by the end, and the first flag (detection delay); the
+pairs (false novelty ever, detection ever) over the levels are the trade-off
+curve.
+
+**On their own models** (gated): the type-I error of the corrected tests at
+:math:`c = 0.95` on null targets drawn from a library task's normal reward
+laws at ``null_count`` rewards per pair, with a vanishing prior (exact
+Student-t :math:`p`), tested against the true task, at or below 5 % by a
+one-sided binomial bound; and the reliability of :math:`P(T_{n+1})` on
+targets drawn from its own generative model (a library task or, with
+probability :math:`1/(n+1)`, a new task from :func:`~btlt_ppl.localize.novel_task_prior`)
+at the per-pair counts of the first ``calibration_steps`` of a grid-world run.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation._result import make_result, result_settings
+from btlt_ppl.validation.slip import _check_count, curve_steps, explore, resolve_sizes, target_params
+from jax.scipy.stats import norm
+from matplotlib.figure import Figure
+from scipy import stats
+
+from btlt_ppl.localize import novel_task_prior, novelty_posterior, novelty_test
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance, posterior
+from btlt_ppl.priors import subjective_prior
+from btlt_ppl.rollout import make_localizer
+
+__all__ = ["CASES", "LEVELS", "METHODS", "SIZES", "TITLE", "describe", "plot", "run"]
+
+TITLE = "Novelty detection: the paper's z-test vs Bonferroni vs the Bayesian novel task"
+
+METHODS = ("paper_z", "bonferroni", "bayes")
+LEVELS = (0.8, 0.9, 0.95, 0.99, 0.999)
+CASES = ("in_library", "novel")
+NOMINAL = 0.95
+#: Bounds with this false-alarm rate each (one-sided binomial, and per
+#: reliability bin a two-sided normal 4-SE band).
+BOUND_QUANTILE = 0.999
+RELIABILITY_SE = 4.0
+RELIABILITY_BINS = (0.1, 0.3, 0.5, 0.7, 0.9)
+
+SIZES = {
+    "tiny": {
+        "slip": 0.01, "num_tasks": 4, "width": 5, "height": 5, "samples_per_pair": 500,
+        "runs_per_task": 4, "num_steps": 1500, "num_curve_points": 25, "shift_sd": 4.0,
+        "null_reps": 2000, "null_count": 60, "calibration_reps": 3000, "calibration_steps": 60,
+    },
+    "quick": {
+        "slip": 0.01, "num_tasks": 14, "width": 10, "height": 10, "samples_per_pair": 10_000,
+        "runs_per_task": 4, "num_steps": 5000, "num_curve_points": 60, "shift_sd": 4.0,
+        "null_reps": 4000, "null_count": 60, "calibration_reps": 6000, "calibration_steps": 300,
+    },
+    "paper": {
+        "slip": 0.01, "num_tasks": 14, "width": 10, "height": 10, "samples_per_pair": 10_000,
+        "runs_per_task": 16, "num_steps": 20_000, "num_curve_points": 120, "shift_sd": 4.0,
+        "null_reps": 20_000, "null_count": 60, "calibration_reps": 30_000, "calibration_steps": 300,
+    },
+}
+
+_KEY_TAG = 13
+
+
+def _settings_stack(localizer):
+    """``paper_z`` then ``bonferroni`` localizers, one per level, stacked for ``vmap``."""
+    level = 1 - jnp.asarray(LEVELS)
+    z = localizer._replace(critical_value=norm.ppf(1 - level / 2))
+    # Bonferroni ignores critical_value (pair_level > 0 selects the t-test).
+    bonf = localizer._replace(pair_level=level / localizer.num_pairs)
+    stack = lambda a, b: jnp.concatenate([jnp.broadcast_to(a, level.shape), jnp.broadcast_to(b, level.shape)])  # noqa: E731
+    return localizer._replace(
+        critical_value=stack(z.critical_value, localizer.critical_value),
+        pair_level=stack(jnp.zeros_like(level), bonf.pair_level),
+    )
+
+
+@partial(jax.jit, static_argnames=("world", "num_steps"))
+def _flags(keys, params, localizer, world, num_steps):
+    """Flags ``[method, level, run, step]`` for the runs of ``params``."""
+    rec = explore(keys, params, localizer, world, num_steps)
+    settings = _settings_stack(localizer)
+    # Only the two test fields differ between the settings.
+    axes = jax.tree.map(lambda _: None, localizer)._replace(critical_value=0, pair_level=0)
+    num_settings = settings.critical_value.shape[0]
+
+    def one_run(pairs, rewards):
+        def body(state, xs):
+            state = jax.vmap(lambda loc, st: loc.update(st, *xs), in_axes=(axes, 0))(settings, state)
+            is_novel = jax.vmap(lambda loc, st: loc.is_novel(st), in_axes=(axes, 0))(settings, state)
+            return state, (is_novel, localizer.prob_novel(jax.tree.map(lambda x: x[0], state)))
+
+        init = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_settings, *x.shape)), localizer.init())
+        _, (tests, prob_novel) = jax.lax.scan(body, init, (pairs, rewards))
+        bayes = prob_novel[:, None] > jnp.asarray(LEVELS)
+        return jnp.concatenate([tests, bayes], axis=1).T  # [method * level, step]
+
+    flags = jax.vmap(one_run)(rec.pair, rec.reward)
+    n = len(LEVELS)
+    return flags.reshape(flags.shape[0], len(METHODS), n, num_steps).transpose(1, 2, 0, 3), rec.pair
+
+
+def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dict:
+    """Rejection rates of the tests of a null target against its own library task 0."""
+    task = NormalGamma(*(x[0] for x in library))
+    shape = task.theta.shape
+    sd = jnp.sqrt(expected_variance(task))
+    key_mean, key_m2 = jax.random.split(key)
+    mean = task.theta + sd / np.sqrt(count) * jax.random.normal(key_mean, (num_reps, *shape))
+    m2 = sd**2 * jax.random.chisquare(key_m2, count - 1, (num_reps, *shape))
+    # A vanishing prior: the target's t_{2 alpha_k} is the frequentist t of count - 1 df.
+    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=shape)
+    counts = jnp.full(shape, float(count))
+
+    def reject(mean, m2, correction):
+        target = posterior(prior, RewardStats(counts, mean, m2))
+        return novelty_test(task, target, counts, NOMINAL, 7, correction).is_novel
+
+    return {
+        c: float(jnp.mean(jax.vmap(lambda a, b: reject(a, b, c))(mean, m2)))
+        for c in ("none", "bonferroni", "holm")
+    }
+
+
+def _calibration(library: NormalGamma, key, num_reps: int, count):
+    """``(P(novel), is novel)`` for targets drawn from the novelty posterior's own model."""
+    num_tasks = library.theta.shape[0]
+    novel_prior = novel_task_prior(library)
+    key_task, key_t = jax.random.split(key)
+    truth = jax.random.randint(key_task, (num_reps,), 0, num_tasks + 1)
+    stacked = NormalGamma(*(jnp.concatenate([jnp.broadcast_to(x, library.theta.shape), y[None]])
+                            for x, y in zip(library, novel_prior)))
+    chosen = NormalGamma(*(x[truth] for x in stacked))
+    is_novel = (truth == num_tasks).reshape(-1, *([1] * count.ndim))
+    n = jnp.maximum(count, 1)
+    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / n)
+    mean = chosen.theta + jnp.sqrt(scale2) * jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
+
+    def prob_novel(m):
+        return novelty_posterior(library, novel_prior, NormalGamma(m, 1.0, 2.0, 1.0), count)[-1]
+
+    return np.asarray(jax.lax.map(prob_novel, mean, batch_size=256)), np.asarray(truth == num_tasks)
+
+
+def _reliability(p, hit):
+    edges = np.digitize(p, RELIABILITY_BINS)
+    rows = []
+    for b in range(len(RELIABILITY_BINS) + 1):
+        sel = edges == b
+        k = int(sel.sum())
+        rows.append((k, p[sel].mean() if k else np.nan, hit[sel].mean() if k else np.nan))
+    return np.array(rows, float)
+
+
+def _reliable(table) -> bool:
+    """Every bin of 30 or more targets within the 4-SE binomial band of its mean prediction."""
+    k, pred, obs = np.asarray(table).T
+    se = np.sqrt(np.maximum(pred * (1 - pred), 1e-3) / np.maximum(k, 1))
+    return bool(np.all((k < 30) | (np.abs(obs - pred) < RELIABILITY_SE * se + 1e-3)))
+
+
+def _check_sizes(sizes: dict) -> dict:
+    out = dict(sizes)
+    out["slip"] = float(sizes["slip"])
+    if not 0 <= out["slip"] < 1:
+        raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
+    for name in ("num_tasks", "width", "height", "runs_per_task", "num_steps", "num_curve_points",
+                 "null_reps", "calibration_reps", "calibration_steps"):
+        out[name] = _check_count(name, sizes[name])
+    out["samples_per_pair"] = _check_count("samples_per_pair", sizes["samples_per_pair"], 2)
+    out["null_count"] = _check_count("null_count", sizes["null_count"], 8)
+    out["shift_sd"] = float(sizes["shift_sd"])
+    if not out["shift_sd"] > 0:
+        raise ValueError(f"shift_sd must be > 0; got {sizes['shift_sd']!r}")
+    return out
+
+
+def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.Dataset:
+    """Run the novelty-methods suite (module docstring).
+
+    Parameters
+    ----------
+    profile : {"tiny", "quick", "paper"}
+    seed : int
+        Run ``j`` explores with ``split(fold_in(key(seed), 13), runs)[j]``;
+        the simulations use further folds of the same key.
+    progress : bool
+        Unused: the suite is three jitted calls.
+    **overrides
+        Replace entries of ``SIZES[profile]``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown profile or override, or sizes out of range.
+    """
+    sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
+    _check_count("seed", seed, 0)
+    library = four_corner_library(
+        slip=sizes["slip"], num_tasks=sizes["num_tasks"], samples_per_pair=sizes["samples_per_pair"],
+        seed=0, width=sizes["width"], height=sizes["height"],
+    )
+    num_runs = library.num_tasks * sizes["runs_per_task"]
+    targets = np.arange(num_runs) % library.num_tasks
+    key = jax.random.fold_in(jax.random.key(seed), _KEY_TAG)
+    keys = jax.random.split(key, num_runs)
+    params = target_params(library, targets)
+    shifted = params._replace(goal_mean=params.goal_mean + sizes["shift_sd"] * params.goal_std)
+    localizer = make_localizer(library)
+    flags, pairs = {}, None
+    for case, p in zip(CASES, (params, shifted)):
+        f, pairs = _flags(keys, p, localizer, library.world, sizes["num_steps"])
+        flags[case] = np.asarray(f)  # [method, level, run, step]
+    steps = curve_steps(sizes["num_steps"], sizes["num_curve_points"])
+    flagged = np.stack([flags[c] for c in CASES])  # [case, method, level, run, step]
+    ever = np.logical_or.accumulate(flagged, axis=-1)
+    first = np.where(ever[..., -1], np.argmax(flagged, axis=-1) + 1.0, np.nan)
+
+    post = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
+    rates = _type_one_error(post, jax.random.fold_in(key, 1), sizes["null_reps"], sizes["null_count"])
+    # Counts of the first steps of run 0: few visits per pair, so that P(novel) spans (0, 1).
+    last_pairs = np.asarray(pairs[0, : sizes["calibration_steps"]])
+    count = np.bincount(last_pairs, minlength=localizer.num_pairs).reshape(post.theta.shape[1:]).astype(float)
+    p_novel, hit = _calibration(post, jax.random.fold_in(key, 2), sizes["calibration_reps"], jnp.asarray(count))
+    table = _reliability(p_novel, hit)
+
+    grid = ("case", "technique", "level")
+    data_vars = {
+        "flag_rate_curve": (grid + ("curve_step",), flagged[..., steps - 1].mean(3)),
+        "ever_flagged_curve": (grid + ("curve_step",), ever[..., steps - 1].mean(3)),
+        "ever_flagged": (grid, ever[..., -1].mean(3)),
+        "first_flag": (grid + ("run",), first),
+        "median_first_flag": (grid, np.median(np.nan_to_num(first, nan=np.inf), axis=3)),
+        "type_one_error": (("correction",), np.array(list(rates.values()))),
+        "reliability_count": (("prob_bin",), table[:, 0]),
+        "reliability_predicted": (("prob_bin",), table[:, 1]),
+        "reliability_observed": (("prob_bin",), table[:, 2]),
+        "target": (("run",), targets),
+        "calibration_prob_novel": (("calibration_rep",), p_novel),
+        "calibration_is_novel": (("calibration_rep",), hit),
+    }
+    coords = {
+        "case": list(CASES), "technique": list(METHODS), "level": list(LEVELS), "curve_step": steps,
+        "run": np.arange(num_runs), "correction": list(rates),
+        "prob_bin": [f"<{b}" for b in RELIABILITY_BINS] + [f">={RELIABILITY_BINS[-1]}"],
+    }
+    bound = stats.binom.ppf(BOUND_QUANTILE, sizes["null_reps"], 1 - NOMINAL) / sizes["null_reps"]
+    false_ever = ever[0, :, :, :, -1].mean(-1)  # [method, level]
+    checks = {
+        "bonferroni_type_one_error_at_most_nominal": rates["bonferroni"] <= bound,
+        "holm_type_one_error_at_most_nominal": rates["holm"] <= bound,
+        "uncorrected_type_one_error_exceeds_nominal": rates["none"] > bound,
+        "bayes_novelty_posterior_reliable": _reliable(table),
+        "flags_non_increasing_in_level": bool(np.all(flagged[:, :, 1:] <= flagged[:, :, :-1])),
+        "paper_z_loosest_flags_more_library_runs_than_bonferroni": bool(false_ever[0, 0] >= false_ever[1, 2]),
+    }
+    settings = dict(profile=profile, seed=seed, policy="random", novelty_min_samples=7,
+                    target_prior="across_library_prior(tau='moment')", reward_key="pair",
+                    bound_quantile=BOUND_QUANTILE, num_runs=num_runs, **sizes)
+    return make_result("novelty", data_vars, {k: bool(v) for k, v in checks.items()}, settings, coords)
+
+
+def plot(result: xr.Dataset) -> dict[str, Figure]:
+    """Rates over time at c = 0.95, the trade-off curves and the reliability diagram, from a (saved) result."""
+    over_time = Figure(figsize=(12, 4.5), layout="constrained")
+    steps = result.curve_step.values
+    for ax, case, label in zip(over_time.subplots(1, 2, sharey=True), CASES, ("false novelty", "detection")):
+        for m in METHODS:
+            ax.plot(steps, result.flag_rate_curve.sel(case=case, technique=m, level=NOMINAL), label=f"{m} (now)")
+            ax.plot(steps, result.ever_flagged_curve.sel(case=case, technique=m, level=NOMINAL), ls=":",
+                    label=f"{m} (ever)")
+        ax.set(xscale="log", ylim=(-0.02, 1.02), xlabel="world steps", ylabel=f"{label} rate",
+               title=f"{case.replace('_', ' ')} targets, level {NOMINAL}")
+        ax.legend(fontsize="small")
+    trade = Figure(figsize=(6, 5), layout="constrained")
+    ax = trade.subplots()
+    for m in METHODS:
+        ax.plot(result.ever_flagged.sel(case="in_library", technique=m),
+                result.ever_flagged.sel(case="novel", technique=m), "o-", label=m)
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
+    ax.set(xlabel="false novelty (library runs ever flagged)", ylabel="detection (novel runs ever flagged)",
+           title="trade-off over the levels", xlim=(-0.02, 1.02), ylim=(-0.02, 1.02))
+    ax.legend()
+    reliability = Figure(figsize=(5, 5), layout="constrained")
+    ax = reliability.subplots()
+    ok = result.reliability_count.values > 0
+    ax.plot(result.reliability_predicted.values[ok], result.reliability_observed.values[ok], "o-")
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
+    ax.set(xlabel="predicted P(novel)", ylabel="observed novel frequency", title="Bayesian novelty: reliability")
+    return {"over_time": over_time, "trade_off": trade, "reliability": reliability}
+
+
+def describe(result: xr.Dataset) -> str:
+    """A short paragraph of what the numbers show."""
+    s = result_settings(result)
+    at = result.sel(level=NOMINAL)
+    rows = ", ".join(
+        f"{m}: false novelty {float(at.ever_flagged.sel(case='in_library', technique=m)):.0%}, detection "
+        f"{float(at.ever_flagged.sel(case='novel', technique=m)):.0%} (median first flag "
+        f"{float(at.median_first_flag.sel(case='novel', technique=m)):.0f} steps)"
+        for m in METHODS
+    )
+    gap = (result.ever_flagged.sel(case="novel") - result.ever_flagged.sel(case="in_library")).max("level")
+    best = str(gap.idxmax("technique").values)
+    t1 = result.type_one_error
+    return (
+        f"<p>{s['num_runs']} random-exploration runs of {s['num_steps']:,} steps at slip {s['slip']:g}; novel "
+        f"targets have every goal mean raised by {s['shift_sd']:g} goal sd. At level {NOMINAL}: {rows}. "
+        f"Best detection minus false novelty over the levels: {best} ({float(gap.max()):.0%}). "
+        f"On null targets of the model at one time the type-I error is {float(t1.sel(correction='none')):.3f} "
+        f"uncorrected, {float(t1.sel(correction='bonferroni')):.3f} Bonferroni, {float(t1.sel(correction='holm')):.3f} "
+        f"Holm (nominal {1 - NOMINAL:.2f}); repeated at every step in the grid world no per-step correction "
+        f"controls the false novelty ever.</p>"
+    )
