@@ -289,8 +289,12 @@ def _t_p_value(tables: LibraryTables, target: NormalGamma):
 
 def _exceed_term(tables: LibraryTables, target: NormalGamma, count, critical_value, pair_level, min_samples):
     r"""1 where a tested pair is rejected: the paper's :math:`|z|` test, or :math:`p_t \le` ``pair_level`` when that is > 0."""
-    rejected = jnp.where(
-        pair_level > 0, _t_p_value(tables, target) <= pair_level, _exceeds(tables, target, critical_value)
+    # lax.cond, not jnp.where: the incomplete beta of the p-value costs far more
+    # than the whole rest of a localizer update, so the paper's test must not pay for it.
+    rejected = jax.lax.cond(
+        jnp.asarray(pair_level).reshape(()) > 0,
+        lambda: _t_p_value(tables, target) <= pair_level,
+        lambda: _exceeds(tables, target, critical_value),
     )
     return ((count >= min_samples) & rejected).astype(jnp.int32)
 
