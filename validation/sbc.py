@@ -71,6 +71,7 @@ import xarray as xr
 from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
+from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
 from btlt_ppl.localize import btlt_log_likelihood, log_task_posterior
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
@@ -118,6 +119,8 @@ _QUANTITIES = {"exact": ("M", "lambda"), "nuts": ("M", "lambda"), "task_identity
 #: ``nuts_thin``-th of ``num_draws * nuts_thin`` draws to make them nearly
 #: independent (Talts et al., section 5.1); ``num_visits`` pair visits, drawn
 #: uniformly over the pairs of the four-corner library, make one target.
+#: ``nuts_chunk`` and ``task_chunk`` replications make one chunk of the NUTS
+#: and task-identity sweeps (:mod:`btlt_ppl.distributed`).
 SIZES = {
     "tiny": {
         "num_exact": 1000,
@@ -129,6 +132,8 @@ SIZES = {
         "nuts_thin": 2,
         "num_visits": 200,
         "batch_size": 100,
+        "nuts_chunk": 24,
+        "task_chunk": 1000,
     },
     "quick": {
         "num_exact": 10_000,
@@ -140,6 +145,8 @@ SIZES = {
         "nuts_thin": 2,
         "num_visits": 200,
         "batch_size": 100,
+        "nuts_chunk": 25,
+        "task_chunk": 4000,
     },
     "paper": {
         "num_exact": 100_000,
@@ -151,6 +158,8 @@ SIZES = {
         "nuts_thin": 3,
         "num_visits": 200,
         "batch_size": 100,
+        "nuts_chunk": 25,
+        "task_chunk": 5000,
     },
 }
 
@@ -329,7 +338,45 @@ def _check_sizes(profile: str, overrides: dict) -> dict:
     return {k: int(v) for k, v in sizes.items()}
 
 
-def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.DataTree:
+def _root_keys(seed):
+    """``key_exact, key_nuts, key_task, key_pit``: the streams of the cases and the PIT jitter."""
+    return jax.random.split(jax.random.key(seed), 4)
+
+
+def _prior() -> NormalGamma:
+    return NormalGamma(*(jnp.asarray(x, dtype=jnp.result_type(float)) for x in PRIOR))
+
+
+def _nuts_chunk(case, replications, seed, sizes) -> xr.Dataset:
+    """NUTS ranks of ``replications`` (key ``fold_in(key_nuts, j)``): the chunk function of the NUTS sweep."""
+    keys = replication_keys(_root_keys(seed)[1], jnp.asarray(replications))
+    ranks, divergent = _nuts_ranks(
+        keys, _prior(), sizes["num_obs"], sizes["num_draws"], sizes["nuts_warmup"], sizes["nuts_thin"]
+    )
+    return xr.Dataset(
+        {
+            "rank": (("replication", "quantity"), np.asarray(ranks)),
+            "divergent": ("replication", np.asarray(divergent)),
+        }
+    )
+
+
+def _task_chunk(case, replications, seed, sizes) -> xr.Dataset:
+    """Task-identity ranks of ``replications`` (key ``fold_in(key_task, j)``) for ``case``; both cases see the same targets."""
+    keys = replication_keys(_root_keys(seed)[2], jnp.asarray(replications))
+    scale = OVERCONFIDENCE if case == "task_identity_misspecified" else 1.0
+    library = _flat_library(four_corner_library())
+    ranks = _task_ranks(keys, library, scale, sizes["num_visits"], sizes["num_draws"], sizes["batch_size"])
+    return xr.Dataset({"rank": (("replication", "quantity"), np.asarray(ranks))})
+
+
+def run(
+    profile: str = "quick",
+    seed: int = 0,
+    progress: bool = True,
+    runner: SweepRunner | None = None,
+    **overrides,
+) -> xr.DataTree:
     """Run the five SBC cases (module docstring).
 
     Parameters
@@ -338,11 +385,18 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         Sizes from :data:`SIZES`.
     seed : int
         ``key(seed)`` is split into keys for the exact, NUTS and task cases and
-        the PIT jitter. The two exact cases see the same datasets, and so do
-        the two task cases, so each negative control differs from its correct
-        case only in the posterior.
+        the PIT jitter; NUTS and task replication ``j`` fold ``j`` into theirs,
+        so their chunking does not change them. The two exact cases see the
+        same datasets, and so do the two task cases, so each negative control
+        differs from its correct case only in the posterior.
     progress : bool
         Show a progress bar over the three samplers.
+    runner : SweepRunner, optional
+        Runs the chunks of the NUTS and task-identity sweeps (in-process by
+        default; a Dask client, a chunk store and resume through
+        :class:`~btlt_ppl.distributed.SweepRunner`). The exact cases are one
+        call: their batched rejection sampler draws for all replications at
+        once, and 100,000 of them take seconds.
     **overrides
         Replace entries of the profile's sizes.
 
@@ -362,11 +416,11 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         For an unknown profile or override, or a size that is not an integer >= 1.
     """
     sizes = _check_sizes(profile, overrides)
-    prior = NormalGamma(*(jnp.asarray(x, dtype=jnp.result_type(float)) for x in PRIOR))
-    library = _flat_library(four_corner_library())
+    runner = SweepRunner() if runner is None else runner
+    prior = _prior()
     num_draws = sizes["num_draws"]
 
-    key_exact, key_nuts, key_task, key_pit = jax.random.split(jax.random.key(seed), 4)
+    key_exact, _, _, key_pit = _root_keys(seed)
     ranks = {}
     with tqdm(total=3, desc="sbc", disable=not progress) as bar:
         exact = _exact_ranks(
@@ -379,21 +433,33 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         )
         ranks["exact"], ranks["exact_misspecified"] = np.asarray(exact)
         bar.update()
-        nuts, divergent = _nuts_ranks(
-            jax.random.split(key_nuts, sizes["num_nuts"]),
-            prior,
-            sizes["num_obs"],
-            num_draws,
-            sizes["nuts_warmup"],
-            sizes["nuts_thin"],
-        )
-        ranks["nuts"] = np.asarray(nuts)
-        bar.update()
-        keys = jax.random.split(key_task, sizes["num_task"])
-        for case, scale in (("task_identity", 1.0), ("task_identity_misspecified", OVERCONFIDENCE)):
-            ranks[case] = np.asarray(
-                _task_ranks(keys, library, scale, sizes["num_visits"], num_draws, sizes["batch_size"])
+        nuts = runner(
+            Sweep(
+                "sbc_nuts",
+                partial(_nuts_chunk, sizes=sizes),
+                sizes["num_nuts"],
+                sizes["nuts_chunk"],
+                seed,
+                config=sizes,
             )
+        )
+        ranks["nuts"], divergent = nuts["rank"].values, nuts["divergent"].values
+        bar.update()
+        task_cases = ("task_identity", "task_identity_misspecified")
+        task = runner(
+            Sweep(
+                "sbc_task",
+                partial(_task_chunk, sizes=sizes),
+                sizes["num_task"],
+                sizes["task_chunk"],
+                seed,
+                settings=task_cases,
+                setting_dim="case",
+                config=sizes,
+            )
+        )
+        for case in task_cases:
+            ranks[case] = task["rank"].sel(case=case).values
         bar.update()
 
     nodes, tests, p_values, mean_pits = {}, [], [], []
