@@ -107,6 +107,8 @@ def reference():
 
 @pytest.fixture(scope="module")
 def client():
+    # Dask is the optional extra btlt-ppl[dask]; the in-process runner needs none of it.
+    pytest.importorskip("distributed", reason="the cluster tests need pip install 'btlt-ppl[dask]'")
     path = os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])
     with dask_client(local_workers=2, env={"PYTHONPATH": path}) as client:
         client.wait_for_workers(2, timeout=TIMEOUT)
