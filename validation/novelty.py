@@ -73,7 +73,7 @@ SIZES = {
     },
     "quick": {
         "slip": 0.01, "num_tasks": 14, "width": 10, "height": 10, "samples_per_pair": 10_000,
-        "runs_per_task": 4, "num_steps": 5000, "num_curve_points": 60, "shift_sd": 4.0,
+        "runs_per_task": 2, "num_steps": 5000, "num_curve_points": 60, "shift_sd": 4.0,
         "null_reps": 4000, "null_count": 60, "calibration_reps": 6000, "calibration_steps": 300,
     },
     "paper": {
@@ -333,6 +333,8 @@ def describe(result: xr.Dataset) -> str:
         f"Best detection minus false novelty over the levels: {best} ({float(gap.max()):.0%}). "
         f"On null targets of the model at one time the type-I error is {float(t1.sel(correction='none')):.3f} "
         f"uncorrected, {float(t1.sel(correction='bonferroni')):.3f} Bonferroni, {float(t1.sel(correction='holm')):.3f} "
-        f"Holm (nominal {1 - NOMINAL:.2f}); repeated at every step in the grid world no per-step correction "
-        f"controls the false novelty ever.</p>"
+        f"Holm (nominal {1 - NOMINAL:.2f}). Repeated at every step of the grid-world runs, the paper's test "
+        f"falsely flags {float(at.ever_flagged.sel(case='in_library', technique='paper_z')):.0%} of library runs "
+        f"at least once, the running Bonferroni "
+        f"{float(at.ever_flagged.sel(case='in_library', technique='bonferroni')):.0%}.</p>"
     )
