@@ -1,0 +1,102 @@
+"""Paper figures: every module runs at tiny sizes, plots from its saved result, and CLAIMS.md is generated from them."""
+
+from importlib import import_module
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from btlt_ppl import cli
+from btlt_ppl.paper_figures import _common, claims, fig4_task_switching
+from btlt_ppl.paper_figures.claims import FIGURES, collect, render
+from btlt_ppl.validation._result import load_result, result_settings
+
+#: The variables each figure's plot and claims read.
+EXPECTED = {
+    "fig3_random_exploration": ("p_true_quartiles", "localization_step", "representative_probs", "sg_goal_entries"),
+    "fig4_task_switching": ("p_true_quartiles", "localization_step", "representative_probs"),
+    "fig5_average_reward": ("mean_reward", "reward_quartiles", "reach_step", "level"),
+    "fig6_negative_rewards": ("negative_quartiles", "negative_at_localization", "localization_step"),
+    "fig_trivial_bayes": ("p_true_quartiles", "final_correct", "swings"),
+    "fig_mse_vs_btlt": ("settle_step",),
+    "fig_novelty": ("flagged_fraction", "ever_flagged", "entries_before_flag"),
+    "fig_two_goal": ("p_base_quartiles", "max_p_base_before_far", "far_entries_to_flag"),
+}
+COMMITTED = Path(claims.__file__).parent
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("figures")
+    paths = {}
+    for name in FIGURES:
+        module = import_module(f"btlt_ppl.paper_figures.{name}")
+        nc = module.compute("tiny", 0, out)
+        paths[name] = (nc, module.plot(nc, out))
+    claims.write(out)
+    return out, paths
+
+
+@pytest.mark.parametrize("name", FIGURES)
+def test_each_figure_saves_its_variables_and_a_png_and_its_checks_are_its_claims(results, name):
+    _, paths = results
+    nc, png = paths[name]
+    ds = load_result(nc)
+    assert set(EXPECTED[name]) <= set(ds.data_vars)
+    assert png.exists() and png.stat().st_size > 10_000
+    assert result_settings(ds)["profile"] == "tiny"
+    module = import_module(f"btlt_ppl.paper_figures.{name}")
+    rows = module.claims(ds)
+    assert list(ds.check.values) == [c.key for c in rows]
+    assert list(ds.check_passed.values) == [c.verdict == "yes" for c in rows]
+    assert all(c.verdict in ("yes", "partly", "no") and (c.verdict == "yes" or c.reason) for c in rows)
+
+
+def test_claims_table_regenerates_identically_from_the_saved_results(results):
+    out, _ = results
+    assert (out / "CLAIMS.md").read_text() == render(collect(out))
+
+
+def test_committed_claims_table_matches_the_committed_results():
+    assert (COMMITTED / "CLAIMS.md").read_text() == render(collect(COMMITTED))
+    for name in FIGURES:
+        assert result_settings(load_result(COMMITTED / f"{name}.nc"))["profile"] == "paper"
+        assert (COMMITTED / f"{name}.png").exists()
+
+
+def test_a_claim_verdict_follows_the_saved_numbers(results):
+    # Negative control: swapping the two policies' localization steps must flip the Fig. 4 verdict.
+    _, paths = results
+    ds = load_result(paths["fig4_task_switching"][0])
+    swapped = ds.assign(localization_step=ds.localization_step[::-1].assign_coords(policy=ds.policy))
+    before, after = (fig4_task_switching.claims(x)[0].verdict for x in (ds, swapped))
+    tie = np.median(ds.localization_step[0]) == np.median(ds.localization_step[1])
+    assert tie or {before, after} == {"yes", "no"}
+
+
+def test_settle_step_is_the_first_step_from_which_the_condition_holds():
+    ok = np.array([[0, 1, 0, 1, 1], [1, 1, 1, 1, 1], [1, 1, 1, 1, 0]], bool)
+    np.testing.assert_array_equal(_common.settle_step(ok), [4, 1, 6])
+
+
+def test_cell_entries_count_moves_into_the_cell_only(results):
+    from btlt_ppl.envs.grid import GridWorld
+
+    world = GridWorld(3, 3)
+    cell = lambda x, y: world.encode(x, y, 0) * world.num_actions  # noqa: E731
+    pairs = np.array([cell(0, 0), cell(1, 0), cell(1, 0), cell(0, 0), cell(1, 0)])
+    np.testing.assert_array_equal(_common.cell_entries(world, pairs, (1, 0)), [1, 0, 0, 1, 0])
+
+
+def test_unknown_profile_and_unknown_size_are_rejected():
+    with pytest.raises(ValueError, match="profile must be one of"):
+        _common.sizes(fig4_task_switching.PROFILES, "huge", {})
+    with pytest.raises(ValueError, match="unknown sizes"):
+        _common.sizes(fig4_task_switching.PROFILES, "tiny", {"num_stepz": 3})
+
+
+def test_cli_figures_accepts_only_the_quick_and_paper_profiles():
+    result = CliRunner().invoke(cli.app, ["figures", "--profile", "tiny"])
+    assert result.exit_code == 2
+    assert "quick or paper" in result.output
