@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from btlt_ppl._checks import concrete
+
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
 
@@ -44,12 +46,14 @@ class QLearningResult(NamedTuple):
 
 
 def _check_gamma(gamma):
-    if not 0 <= gamma < 1:
+    value = concrete(gamma)
+    if value is not None and not np.all((value >= 0) & (value < 1)):
         raise ValueError(f"gamma must lie in [0, 1); got {gamma!r}")
 
 
 def _check_probability(name, value):
-    if not 0 <= value <= 1:
+    checked = concrete(value)
+    if checked is not None and not np.all((checked >= 0) & (checked <= 1)):
         raise ValueError(f"{name} must lie in [0, 1]; got {value!r}")
 
 
