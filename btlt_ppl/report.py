@@ -46,6 +46,8 @@ SUITES = {
     "slip": "btlt_ppl.validation.slip",
     "thresholds": "btlt_ppl.validation.thresholds",
     "calibration": "btlt_ppl.validation.calibration",
+    "novelty": "btlt_ppl.validation.novelty",
+    "transfer": "btlt_ppl.validation.transfer",
 }
 
 
