@@ -28,10 +28,57 @@ from btlt_ppl.priors import (
     within_task_prior,
 )
 
+from btlt_ppl.localize import (
+    Localizer,
+    LocalizerState,
+    NoveltyResult,
+    btlt_log_likelihood,
+    log_task_posterior,
+    mse_distance,
+    novel_log_likelihood,
+    novel_task_prior,
+    novelty_posterior,
+    novelty_test,
+    task_posterior,
+    trivial_bayes_log_likelihood,
+)
+from btlt_ppl.envs import GridWorld, GridWorldEnv  # registers btlt/GridWorld-v0 with Gymnasium
+from btlt_ppl.envs.grid import EnvParams, EnvState
+from btlt_ppl.envs.suites import TaskSuite, four_corner_suite, single_goal_suite, two_goal_suite
+from btlt_ppl.library import TaskLibrary, build_library
+from btlt_ppl.rollout import make_localizer, replay, run_localization
+from btlt_ppl.similarity import task_distance
+
 __version__ = "0.1.0"
 
 __all__ = [
+    "EnvParams",
+    "EnvState",
+    "GridWorld",
+    "GridWorldEnv",
+    "Localizer",
+    "LocalizerState",
     "NormalGamma",
+    "NoveltyResult",
+    "TaskLibrary",
+    "TaskSuite",
+    "btlt_log_likelihood",
+    "build_library",
+    "four_corner_suite",
+    "log_task_posterior",
+    "make_localizer",
+    "mse_distance",
+    "novel_log_likelihood",
+    "novel_task_prior",
+    "novelty_posterior",
+    "novelty_test",
+    "replay",
+    "run_localization",
+    "single_goal_suite",
+    "task_distance",
+    "task_posterior",
+    "trivial_bayes_log_likelihood",
+    "two_goal_suite",
     "RewardStats",
     "across_library_prior",
     "add_reward",
