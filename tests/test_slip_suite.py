@@ -1,4 +1,5 @@
-"""The slip suite: exact non-normality of slip mixtures, and BTLT, Trivial Bayes and MSE under slip."""
+"""The slip suite: exact non-normality of slip mixtures, and BTLT, Trivial Bayes and MSE under slip,
+pair-keyed and transition-keyed side by side."""
 
 import numpy as np
 import pytest
@@ -23,14 +24,41 @@ def test_every_check_of_the_tiny_run_holds(result):
         "trivial_bayes_converges_at_slip_0",
         "trivial_bayes_errs_more_under_slip",
         "trivial_bayes_swings_more_under_slip",
+        "transition_keyed_rewards_normal_at_every_slip",
+        "normaltest_keeps_every_transition_key",
+        "transition_keys_restore_trivial_bayes_under_slip",
+        "keyings_agree_at_slip_0",
     }
+    assert list(result.reward_key.values) == ["pair", "transition"]
 
 
 def test_trivial_bayes_fails_under_slip_the_negative_control(result):
-    final = result.correct_rate.isel(budget=-1).sel(technique="trivial_bayes")
-    swings = result.mean_swings.sel(technique="trivial_bayes")
+    final = result.correct_rate.isel(budget=-1).sel(technique="trivial_bayes", reward_key="pair")
+    swings = result.mean_swings.sel(technique="trivial_bayes", reward_key="pair")
     assert float(final.sel(slip=0.01)) < float(final.sel(slip=0.0))
     assert float(swings.sel(slip=0.01)) >= slip.SWING_RATIO * float(swings.sel(slip=0.0))
+
+
+def test_transition_keys_remove_the_mixtures_that_pair_keys_have(result):
+    pair, transition = (result.sel(reward_key=k) for k in ("pair", "transition"))
+    assert float(pair.fraction_non_normal.sel(slip=0.01)) > 0
+    # Every transition key merges outcomes of one normal law: its shape
+    # moments are 0 up to float64 rounding of the mixture formulas (~1e-15).
+    assert float(transition.max_abs_shape.max()) < 1e-12
+    assert np.isnan(transition.abs_skewness_quantile).all()
+    assert float(pair.normaltest_pvalue.sel(slip=0.01, pair_kind="goal_slip")) < slip.NORMALITY_LEVEL
+    assert float(transition.normaltest_pvalue.sel(slip=0.01, pair_kind="goal_slip")) > slip.NORMALITY_LEVEL
+
+
+def test_both_keyings_score_the_same_runs_identically_at_slip_0(result):
+    at_zero = result.sel(slip=0.0)
+    for name in ("correct_curve", "confident_curve", "num_swings"):
+        np.testing.assert_array_equal(
+            at_zero[name].sel(reward_key="pair"), at_zero[name].sel(reward_key="transition")
+        )
+    # Under slip they differ: the replay really uses the transition keys.
+    under = result.sel(slip=0.01).num_swings
+    assert not np.array_equal(under.sel(reward_key="pair"), under.sel(reward_key="transition"))
 
 
 def test_wall_mixture_moments_match_the_two_point_law(result):
@@ -38,7 +66,7 @@ def test_wall_mixture_moments_match_the_two_point_law(result):
     # Bernoulli(p = s/2): skewness -(1 - 2p)/sqrt(p(1-p)), excess kurtosis
     # (1 - 6p(1-p))/(p(1-p)), exact up to rounding.
     p = 0.01 / 2
-    wall = result.sel(slip=0.01, pair_kind="wall")
+    wall = result.sel(slip=0.01, pair_kind="wall", reward_key="pair")
     assert float(wall.kind_skewness) == pytest.approx(-(1 - 2 * p) / np.sqrt(p * (1 - p)), rel=1e-9)
     assert float(wall.kind_excess_kurtosis) == pytest.approx(
         (1 - 6 * p * (1 - p)) / (p * (1 - p)), rel=1e-9
@@ -46,7 +74,7 @@ def test_wall_mixture_moments_match_the_two_point_law(result):
 
 
 def test_constant_rewards_at_slip_0_are_recorded_as_not_testable(result):
-    at_zero = result.normaltest_pvalue.sel(slip=0.0)
+    at_zero = result.normaltest_pvalue.sel(slip=0.0, reward_key="pair")
     assert np.isnan(at_zero.sel(pair_kind="wall")) and np.isnan(at_zero.sel(pair_kind="goal_slip"))
 
 
@@ -74,8 +102,10 @@ def test_plot_draws_from_a_saved_result(result, tmp_path):
     assert set(figures) == {"non_normality", "localization", "swings"}
     assert all(fig.axes for fig in figures.values())
     text = slip.describe(loaded)
-    assert "Trivial Bayes" in text and "<table" in text
-    assert slip.table(loaded).shape[0] == len(slip.METHODS) * loaded.sizes["slip"]
+    assert "Trivial Bayes" in text and "transition-keyed" in text and "<table" in text
+    table = slip.table(loaded)
+    assert table.shape[0] == len(slip.METHODS) * loaded.sizes["slip"]
+    assert list(table["mean swings"].columns) == ["pair", "transition"]
 
 
 @pytest.mark.parametrize(
@@ -86,6 +116,7 @@ def test_plot_draws_from_a_saved_result(result, tmp_path):
         ({"slips": [0.01, 0.1]}, "slips must be increasing"),
         ({"budgets": [100, 20_000]}, "budgets must be increasing"),
         ({"num_seeds": 0}, "num_seeds must be an integer >= 1"),
+        ({"prior_tau": -1.0}, "prior_tau must be 'moment' or a number > 0"),
     ],
 )
 def test_bad_settings_are_refused_before_any_work(kwargs, match):

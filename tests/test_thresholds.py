@@ -1,7 +1,9 @@
-"""The threshold suite: false novelty and detection of the novelty test over confidence x min_samples."""
+"""The threshold suite: false novelty and detection of the novelty test over confidence x min_samples,
+pair-keyed and transition-keyed side by side."""
 
 import numpy as np
 import pytest
+import xarray as xr
 from btlt_ppl.validation import thresholds
 from btlt_ppl.validation._result import failed_checks, load_result, result_settings, save_result
 
@@ -19,8 +21,10 @@ def test_every_check_of_the_tiny_run_holds(result):
         "flags_non_increasing_in_min_samples",
         "loosest_setting_flags_nearly_every_library_run",
         "min_samples_7_lowers_false_novelty",
+        "transition_keys_flag_fewer_library_runs",
     }
     assert list(result.claim.values) == list(thresholds.CLAIMS)
+    assert list(result.reward_key.values) == ["pair", "transition"]
 
 
 def test_the_grid_covers_the_issue_settings_with_the_defaults_in_it(result):
@@ -32,9 +36,8 @@ def test_the_grid_covers_the_issue_settings_with_the_defaults_in_it(result):
 def test_rates_fall_as_the_test_gets_stricter(result):
     # Flags are non-increasing in c and m run by run, so every rate is too.
     for name in ("false_novelty_ever", "detection_ever", "false_novelty_curve", "detection_rate"):
-        values = result[name].values
-        assert np.all(np.diff(values, axis=1) <= 0), name
-        assert np.all(np.diff(values, axis=2) <= 0), name
+        for dim in ("confidence", "min_samples"):
+            assert np.all(result[name].diff(dim) <= 0), (name, dim)
 
 
 def test_a_flag_at_least_once_bounds_the_flag_now(result):
@@ -54,9 +57,20 @@ def test_held_out_runs_replay_the_library_runs_of_their_target(result):
     # every task is held out in the same number of runs.
     counts = np.bincount(result.target.values)
     assert counts.size == result.sizes["task"] and np.all(counts == counts[0])
-    by_task = result.detection_ever_by_task.isel(novelty_test=0)
-    overall = result.detection_ever.isel(novelty_test=0, budget=-1)
-    np.testing.assert_allclose(by_task.mean("task"), overall, rtol=0, atol=1e-12)
+    by_task = result.detection_ever_by_task.isel(novelty_test=0, drop=True)
+    overall = result.detection_ever.isel(novelty_test=0, budget=-1, drop=True)
+    xr.testing.assert_allclose(by_task.mean("task"), overall, rtol=0, atol=1e-12)
+
+
+def test_both_keyings_replay_the_same_runs_but_score_them_differently(result):
+    # Same runs (targets, steps), so the keyings differ only through their statistics:
+    # at slip 0.01 the wall mixtures that flag pair-keyed runs are constants transition-keyed.
+    pair, transition = (result.sel(reward_key=k) for k in ("pair", "transition"))
+    assert not np.array_equal(pair.first_false_novelty, transition.first_false_novelty, equal_nan=True)
+    no_floor = {"confidence": 0.95, "min_samples": 1}
+    assert float(transition.false_novelty_ever.sel(**no_floor).isel(budget=-1, novelty_test=0)) < float(
+        pair.false_novelty_ever.sel(**no_floor).isel(budget=-1, novelty_test=0)
+    )
 
 
 def test_plot_draws_from_a_saved_result(result, tmp_path):
@@ -64,7 +78,10 @@ def test_plot_draws_from_a_saved_result(result, tmp_path):
     figures = thresholds.plot(loaded)
     assert set(figures) == {"heat_maps_paper_z", "over_time_paper_z"}
     assert all(fig.axes for fig in figures.values())
-    assert "c = 0.95, m = 7" in thresholds.describe(loaded)
+    # One row of three heat maps (and their colour bars) per keying.
+    assert len(figures["heat_maps_paper_z"].axes) == 2 * 3 * 2
+    text = thresholds.describe(loaded)
+    assert "c = 0.95, m = 7" in text and "pair-keyed" in text and "transition-keyed" in text
 
 
 @pytest.mark.parametrize(

@@ -7,18 +7,28 @@ normal, swings erratically, while BTLT, which scores per-pair *means* (normal by
 the central limit theorem), converges. The suite measures both halves on the
 four-corner suite (14 tasks, thoroughly learned libraries from
 :func:`~btlt_ppl.validation._libraries.four_corner_library`), for each slip in
-:data:`SLIPS`:
+:data:`SLIPS`, and, side by side along ``reward_key``, under both keyings of
+the statistics (:mod:`btlt_ppl.keys`, issue 10): by the pair :math:`(s, a)`,
+the paper's, and by the observed transition :math:`(s, a, s')`, given which
+every reward is normal or constant:
 
-1. **Exact non-normality** of the reward mixtures, from
-   :func:`~btlt_ppl.envs.exact.reward_moments` over every task and pair: the
-   fraction of non-normal pairs and quantiles of :math:`|\text{skewness}|` and
-   excess kurtosis among them; and D'Agostino-Pearson normality tests
-   (:func:`scipy.stats.normaltest`) on rewards drawn from three representative
-   pairs of task 0 (:data:`PAIR_KINDS`).
+1. **Exact non-normality** of the rewards given each key, from
+   :func:`~btlt_ppl.keys.key_reward_moments` over every task and visitable key:
+   the fraction of non-normal keys (largest :math:`|\text{skewness}|` or
+   :math:`|\text{excess kurtosis}|`, ``max_abs_shape``, above rounding) and
+   quantiles of :math:`|\text{skewness}|` and excess kurtosis among them; and
+   D'Agostino-Pearson normality tests (:func:`scipy.stats.normaltest`) on
+   rewards drawn from three representative pairs of task 0
+   (:data:`PAIR_KINDS`), given the pair or, transition-keyed, given the pair's
+   key of largest variance.
 2. **Localization** by each method of :data:`METHODS` under random exploration,
    ``num_seeds`` runs of ``num_steps`` world steps; run ``j`` targets task
    ``j mod 14`` and uses the same key at every slip (common random numbers, so
-   differences between slips are not seed noise). Per method and slip:
+   differences between slips are not seed noise); it is explored once and
+   replayed through the transition-keyed localizer of a library learned from
+   the same draws (:func:`~btlt_ppl.rollout.replay`), so both keyings see
+   identical rewards. The target prior is
+   ``across_library_prior(tau=prior_tau)``. Per keying, method and slip:
 
    - ``correct_rate``: the fraction of runs whose argmax (MSE: argmin) is the
      target after each step budget; ``confident_rate``: the fraction with
@@ -29,8 +39,8 @@ four-corner suite (14 tasks, thoroughly learned libraries from
      settled; "for good" can only mean "to the end of the run";
    - ``num_swings``: how often the argmax changes.
 
-Every run is one jitted :func:`~btlt_ppl.rollout.localization_scan`, vmapped over
-runs; all three methods share it. The figures of merit are reduced inside the
+Every run is one jitted :func:`~btlt_ppl.rollout.localization_scan` and
+one replay, vmapped over runs; all three methods share them. The figures of merit are reduced inside the
 jit, so memory grows with ``seed_chunk``, not with ``num_seeds``. The runs are a
 :class:`~btlt_ppl.distributed.Sweep` over slips in chunks of ``seed_chunk``
 runs, run in-process or on a Dask cluster by ``runner``; run :math:`j` has its
@@ -39,10 +49,14 @@ own key, so the result does not depend on the chunking.
 Checks are the parts of the claim that hold for a correct implementation
 (rewards are normal exactly at slip 0; the normality test rejects the
 mixtures; every method localizes at slip 0, where Trivial Bayes is the exact
-likelihood; the negative control: Trivial Bayes swings and errs more under
-slip). Whether BTLT beats the baselines is recorded, not gated, in
-``claim_holds``: with pair-keyed statistics it does not everywhere (a pair seen
-once near a goal is far from its CLT limit), which is a finding, not a defect.
+likelihood; the negative control: pair-keyed Trivial Bayes swings and errs
+more under slip; transition-keyed rewards are normal at every slip, pass the
+normality test, restore Trivial Bayes, and agree with pair keys run by run at
+slip 0). Whether BTLT beats the baselines is recorded, not gated, in
+``claim_holds[claim, reward_key, slip]``: with pair-keyed statistics it does not
+everywhere (a pair seen once near a goal is far from its CLT limit), and
+transition-keyed it does not beat Trivial Bayes, the exact likelihood there:
+findings, not defects.
 """
 
 from __future__ import annotations
@@ -59,11 +73,12 @@ from btlt_ppl.validation._result import make_result, result_settings
 from matplotlib.figure import Figure
 from scipy import stats
 
-from btlt_ppl.envs.exact import reward_moments, reward_outcomes
+from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import FORWARD, NUM_ACTIONS, NUM_OUTCOMES, WALL_REWARD, EnvParams
 from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
+from btlt_ppl.keys import REWARD_KEYS, canonical_outcomes, key_index, key_reward_moments
 from btlt_ppl.library import TaskLibrary
-from btlt_ppl.rollout import localization_scan, make_localizer
+from btlt_ppl.rollout import localization_scan, make_localizer, replay
 
 __all__ = [
     "CLAIMS",
@@ -109,20 +124,24 @@ SIZES = {
     "tiny": {
         "slips": [0.0, 0.01],
         "num_seeds": 28,
-        "num_steps": 10_000,
-        "budgets": [1000, 10_000],
+        "num_steps": 5000,
+        "budgets": [1000, 5000],
         "seed_chunk": 28,
         "num_normality_samples": 2000,
         "num_curve_points": 40,
+        "prior_tau": "moment",
     },
+    # 5 runs per task: each run is replayed under both keyings, which doubles
+    # the localizer work of the 10 per task that the pair-keyed suite ran.
     "quick": {
         "slips": list(SLIPS),
-        "num_seeds": 140,
+        "num_seeds": 70,
         "num_steps": 10_000,
         "budgets": [1000, 2000, 5000, 10_000],
-        "seed_chunk": 140,
+        "seed_chunk": 70,
         "num_normality_samples": 5000,
         "num_curve_points": 100,
+        "prior_tau": "moment",
     },
     "paper": {
         "slips": list(SLIPS),
@@ -132,16 +151,21 @@ SIZES = {
         "seed_chunk": 70,
         "num_normality_samples": 20_000,
         "num_curve_points": 200,
+        "prior_tau": "moment",
     },
 }
 
 #: Claims of the paper recorded per slip in ``claim_holds`` (not gated).
 CLAIMS = ("btlt_converges", "btlt_beats_trivial_bayes", "btlt_settles_before_mse")
 #: "Converges": right in at least this fraction of runs at the final budget.
+#: Gated for transition-keyed Trivial Bayes under slip (the exact likelihood
+#: there). Measured: 70/70 runs at every slip at 10,000 steps (quick), 27/28
+#: at 5,000 (tiny), against 54-81 % for pair-keyed Trivial Bayes.
 CONVERGED_RATE = 0.9
 #: Every method's correct rate at slip 0 and the final budget must reach this.
-#: Measured over 140 runs at 10,000 steps: BTLT 0.89, MSE 0.92, Trivial Bayes
-#: 1.0; 0.6 is over 4 binomial sd below them for 28 runs (the tiny profile).
+#: Measured over 70 runs at 10,000 steps: BTLT 0.96, MSE 0.91, Trivial Bayes
+#: 0.99; over 28 runs at 5,000 (tiny): 0.82, 0.82, 0.96. 0.6 is 3 binomial sd
+#: below the lowest for 28 runs.
 LOCALIZES_RATE = 0.6
 #: Trivial Bayes swings at least this many times as often under slip as at
 #: slip 0. Measured: 3.3 swings per run at slip 0, 15-18 at slip 0.01-0.2.
@@ -191,7 +215,17 @@ def _check_sizes(sizes: dict) -> dict:
         "num_normality_samples", sizes["num_normality_samples"], 20
     )
     out["budgets"] = _check_budgets(sizes["budgets"], out["num_steps"])
+    out["prior_tau"] = _check_prior_tau(sizes["prior_tau"])
     return out
+
+
+def _check_prior_tau(prior_tau):
+    """``"moment"`` or a positive pseudo-count :math:`\\tau_0` of the target prior."""
+    if prior_tau == "moment":
+        return prior_tau
+    if isinstance(prior_tau, bool) or not isinstance(prior_tau, (int, float)) or not prior_tau > 0:
+        raise ValueError(f"prior_tau must be 'moment' or a number > 0; got {prior_tau!r}")
+    return float(prior_tau)
 
 
 def curve_steps(num_steps: int, num_points: int) -> np.ndarray:
@@ -237,11 +271,8 @@ def _method_outputs(rec, targets):
     return best, p
 
 
-@partial(jax.jit, static_argnames=("world", "num_steps"))
-def _localization_metrics(
-    keys, params, targets, localizer, world, num_steps, budget_index, curve_index
-):
-    rec = explore(keys, params, localizer, world, num_steps)
+def _run_metrics(rec, targets, budget_index, curve_index) -> dict:
+    """The per-run figures of merit of every method from the records ``rec`` of the runs."""
     best, p_true = _method_outputs(rec, targets)  # [technique, run, step]
     correct = best == targets[:, None]
     confident = p_true >= CONFIDENT
@@ -256,8 +287,27 @@ def _localization_metrics(
     }
 
 
-def _library(slip: float) -> TaskLibrary:
-    return four_corner_library(slip=slip, **LIBRARY)
+@partial(jax.jit, static_argnames=("world", "num_steps"))
+def _localization_metrics(
+    keys, params, targets, localizers, world, num_steps, budget_index, curve_index
+):
+    """Metrics of each keying (:data:`~btlt_ppl.keys.REWARD_KEYS`), stacked on a leading axis.
+
+    Random exploration ignores the localizer, so the runs are explored once with
+    the pair-keyed ``localizers[0]`` and replayed through the others, keyed from
+    the recorded pairs and outcomes: every keying sees identical rewards.
+    """
+    rec = explore(keys, params, localizers[0], world, num_steps)
+    per_key = [_run_metrics(rec, targets, budget_index, curve_index)]
+    for reward_key, localizer in zip(REWARD_KEYS[1:], localizers[1:]):
+        flat = key_index(world, reward_key, rec.pair, rec.outcome)
+        keyed = jax.vmap(replay, in_axes=(None, 0, 0))(localizer, flat, rec.reward)
+        per_key.append(_run_metrics(keyed, targets, budget_index, curve_index))
+    return jax.tree.map(lambda *x: jnp.stack(x), *per_key)
+
+
+def _library(slip: float, reward_key: str = "pair") -> TaskLibrary:
+    return four_corner_library(slip=slip, reward_key=reward_key, **LIBRARY)
 
 
 def _visitable_states(world) -> np.ndarray:
@@ -279,12 +329,24 @@ def _representative_pairs(world, outcomes) -> np.ndarray:
     return np.array([np.flatnonzero(rules[kind])[0] * NUM_ACTIONS + FORWARD for kind in PAIR_KINDS])
 
 
-def _sample_pair(rng: np.random.Generator, outcomes, pair: int, num_samples: int) -> np.ndarray:
-    """Rewards of one flat pair drawn from its exact mixture."""
+def _sample_key(
+    rng: np.random.Generator, world, outcomes, pair: int, slot: int | None, num_samples: int
+) -> np.ndarray:
+    """Rewards of one flat pair drawn from its exact mixture, given key ``slot`` (``None``: the pair's).
+
+    Given slot :math:`j` the law is the mixture of the outcomes with
+    :math:`k^* = j`, weighted by :math:`p_k`; a slot of probability 0 has its
+    outcome :math:`j`'s law, as in :func:`~btlt_ppl.keys.key_reward_moments`.
+    """
     prob, mean, std = (
         np.asarray(x).reshape(-1, NUM_OUTCOMES)[pair]
         for x in (outcomes.prob, outcomes.reward_mean, outcomes.reward_std)
     )
+    if slot is not None:
+        in_slot = canonical_outcomes(world).reshape(-1, NUM_OUTCOMES)[pair] == slot
+        prob = np.where(in_slot, prob, 0.0)
+        if prob.sum() == 0:
+            prob = np.arange(NUM_OUTCOMES) == slot
     k = rng.choice(prob.size, num_samples, p=prob / prob.sum())
     return mean[k] + std[k] * rng.standard_normal(num_samples)
 
@@ -297,55 +359,97 @@ def _normaltest_pvalue(rewards: np.ndarray) -> float:
     return float(stats.normaltest(rewards).pvalue)
 
 
-@partial(jax.jit, static_argnums=0)
-def _exact_model(world, tasks, task0):
-    """Exact moments of every task's pairs and task 0's outcomes, in one compiled call."""
-    return jax.vmap(reward_moments, in_axes=(None, 0))(world, tasks), reward_outcomes(world, task0)
+@partial(jax.jit, static_argnums=(0, 3))
+def _exact_model(world, tasks, task0, reward_key):
+    """Exact moments of every task's keys and task 0's outcomes, in one compiled call."""
+    moments = jax.vmap(key_reward_moments, in_axes=(None, 0, None))(world, tasks, reward_key)
+    return moments, reward_outcomes(world, task0)
 
 
-def _non_normality(library: TaskLibrary, rng: np.random.Generator, num_samples: int) -> dict:
-    """Exact moments over every visitable pair, and normality tests on the representative pairs of task 0."""
-    moments, outcomes = jax.device_get(_exact_model(library.world, library.tasks, library.task(0)))
-    pairs = _representative_pairs(library.world, outcomes)
-    all_skew, all_kurt = (
-        x.reshape(library.num_tasks, -1) for x in (moments.skewness, moments.excess_kurtosis)
-    )
-    visitable = np.flatnonzero(np.repeat(_visitable_states(library.world), NUM_ACTIONS))
-    skew, kurt = all_skew[:, visitable], all_kurt[:, visitable]
-    non_normal = (skew != 0) | (kurt != 0)
-    quantiles = np.array([0.5, 0.9, 1.0])
+def _visitable_keys(world, outcomes, reward_key: str) -> np.ndarray:
+    """Flat indices of the keys that random exploration can visit: off the goal cells, and
+    for ``"transition"`` canonical slots of positive probability."""
+    pairs = np.repeat(_visitable_states(world), NUM_ACTIONS)
+    if reward_key == "pair":
+        return np.flatnonzero(pairs)
+    slots = (canonical_outcomes(world) == np.arange(NUM_OUTCOMES)) & (np.asarray(outcomes.prob) > 0)
+    return np.flatnonzero(pairs[:, None] & slots.reshape(pairs.size, NUM_OUTCOMES))
 
-    def among_non_normal(x):
-        return (
-            np.quantile(x[non_normal], quantiles)
-            if non_normal.any()
-            else np.full(quantiles.size, np.nan)
+
+def _tested_slots(world, moments, pairs, reward_key: str) -> list:
+    """The key of each representative pair whose rewards are tested: the pair itself under
+    ``"pair"``; under ``"transition"`` its canonical slot of largest variance (a goal's
+    normal where there is one), ties to the lowest slot."""
+    if reward_key == "pair":
+        return [None] * len(pairs)
+    canonical = (canonical_outcomes(world) == np.arange(NUM_OUTCOMES)).reshape(-1, NUM_OUTCOMES)
+    variance = np.where(canonical, moments.variance[0].reshape(-1, NUM_OUTCOMES), -np.inf)
+    return [int(j) for j in np.argmax(variance[pairs], axis=-1)]
+
+
+#: Quantiles of the shape moments among the non-normal keys (``quantile`` coordinate).
+QUANTILES = (0.5, 0.9, 1.0)
+
+
+def _quantiles_among(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """:data:`QUANTILES` of ``x[mask]``, NaN where no entry is selected."""
+    return np.quantile(x[mask], QUANTILES) if mask.any() else np.full(len(QUANTILES), np.nan)
+
+
+def _non_normality(libraries: dict, rng: np.random.Generator, num_samples: int) -> dict:
+    """Per keying: exact moments over every visitable key, and normality tests on the
+    representative pairs of task 0 (their keys, :func:`_tested_slots`)."""
+    per_key = {}
+    for reward_key, library in libraries.items():
+        moments, outcomes = jax.device_get(
+            _exact_model(library.world, library.tasks, library.task(0), reward_key)
         )
+        pairs = _representative_pairs(library.world, outcomes)
+        slots = _tested_slots(library.world, moments, pairs, reward_key)
+        keys = pairs if slots[0] is None else pairs * NUM_OUTCOMES + np.asarray(slots)
+        skew, kurt = (
+            x.reshape(library.num_tasks, -1) for x in (moments.skewness, moments.excess_kurtosis)
+        )
+        visitable = _visitable_keys(library.world, outcomes, reward_key)
+        # Rounding in the mixture formulas leaves shape moments of a normal
+        # key near eps; the smallest slip mixture (slip 0.01) has
+        # |kurtosis| > 1, so sqrt(eps) separates the two with room to spare.
+        tol = np.sqrt(np.finfo(skew.dtype).eps)
+        shape = np.maximum(np.abs(skew[:, visitable]), np.abs(kurt[:, visitable]))
+        non_normal = shape > tol
 
-    samples = [_sample_pair(rng, outcomes, int(p), num_samples) for p in pairs]
-    return {
-        "visitable_pair": visitable,
-        "kind_pair": pairs,
-        "fraction_non_normal": non_normal.mean(),
-        "abs_skewness_quantile": among_non_normal(np.abs(skew)),
-        "excess_kurtosis_quantile": among_non_normal(kurt),
-        "pair_skewness": skew[0],
-        "pair_excess_kurtosis": kurt[0],
-        "kind_skewness": all_skew[0, pairs],
-        "kind_excess_kurtosis": all_kurt[0, pairs],
-        "normaltest_pvalue": np.array([_normaltest_pvalue(s) for s in samples]),
-    }
+        samples = [
+            _sample_key(rng, library.world, outcomes, int(p), j, num_samples)
+            for p, j in zip(pairs, slots)
+        ]
+        per_key[reward_key] = {
+            "fraction_non_normal": non_normal.mean(),
+            "max_abs_shape": shape.max(),
+            "abs_skewness_quantile": _quantiles_among(np.abs(skew[:, visitable]), non_normal),
+            "excess_kurtosis_quantile": _quantiles_among(kurt[:, visitable], non_normal),
+            "kind_pair": pairs,
+            "kind_skewness": skew[0, keys],
+            "kind_excess_kurtosis": kurt[0, keys],
+            "normaltest_pvalue": np.array([_normaltest_pvalue(x) for x in samples]),
+        }
+        if reward_key == "pair":
+            per_key["pair"] |= {
+                "visitable_pair": visitable,
+                "pair_skewness": skew[0, visitable],
+                "pair_excess_kurtosis": kurt[0, visitable],
+            }
+    return per_key
 
 
 #: Dimensions of the per-run outputs of :func:`_localization_metrics` in a chunk.
 _METRIC_DIMS = {
-    "correct_at": ("technique", "replication", "budget"),
-    "confident_at": ("technique", "replication", "budget"),
-    "correct_curve": ("technique", "replication", "curve_step"),
-    "confident_curve": ("technique", "replication", "curve_step"),
-    "steps_to_settle": ("technique", "replication"),
-    "steps_to_confident": ("technique", "replication"),
-    "num_swings": ("technique", "replication"),
+    "correct_at": ("reward_key", "technique", "replication", "budget"),
+    "confident_at": ("reward_key", "technique", "replication", "budget"),
+    "correct_curve": ("reward_key", "technique", "replication", "curve_step"),
+    "confident_curve": ("reward_key", "technique", "replication", "curve_step"),
+    "steps_to_settle": ("reward_key", "technique", "replication"),
+    "steps_to_confident": ("reward_key", "technique", "replication"),
+    "num_swings": ("reward_key", "technique", "replication"),
 }
 
 
@@ -353,18 +457,18 @@ def _slip_chunk(slip, replications, seed, sizes) -> xr.Dataset:
     """Runs ``replications`` (target ``j mod 14``) at ``slip``: the chunk function of the slip sweep.
 
     Run :math:`j` explores with key ``fold_in(fold_in(key(seed), 5), j)`` at
-    every slip (common random numbers).
+    every slip (common random numbers), and is scored under every keying.
     """
-    library = _library(slip)
+    libraries = [_library(slip, reward_key) for reward_key in REWARD_KEYS]
     keys = replication_keys(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), jnp.asarray(replications))
-    targets = np.asarray(replications) % library.num_tasks
+    targets = np.asarray(replications) % libraries[0].num_tasks
     metrics = jax.device_get(
         _localization_metrics(
             keys,
-            target_params(library, targets),
+            target_params(libraries[0], targets),
             jnp.asarray(targets),
-            make_localizer(library),
-            library.world,
+            [make_localizer(library, prior_tau=sizes["prior_tau"]) for library in libraries],
+            libraries[0].world,
             sizes["num_steps"],
             jnp.asarray(sizes["budgets"]) - 1,
             jnp.asarray(curve_steps(sizes["num_steps"], sizes["num_curve_points"])) - 1,
@@ -374,14 +478,14 @@ def _slip_chunk(slip, replications, seed, sizes) -> xr.Dataset:
 
 
 def _claims(correct_rate, median_settle) -> np.ndarray:
-    """``claim_holds[claim, slip]`` at the final budget (:data:`CLAIMS`)."""
+    """``claim_holds[claim, reward_key, slip]`` at the final budget (:data:`CLAIMS`)."""
     btlt, trivial, mse = (METHODS.index(m) for m in ("btlt", "trivial_bayes", "mse"))
-    final = correct_rate[..., -1]  # [technique, slip]
+    final = correct_rate[..., -1]  # [reward_key, technique, slip]
     return np.stack(
         [
-            final[btlt] >= CONVERGED_RATE,
-            final[btlt] > final[trivial],
-            median_settle[btlt] < median_settle[mse],
+            final[:, btlt] >= CONVERGED_RATE,
+            final[:, btlt] > final[:, trivial],
+            median_settle[:, btlt] < median_settle[:, mse],
         ]
     )
 
@@ -389,14 +493,17 @@ def _claims(correct_rate, median_settle) -> np.ndarray:
 def _checks(ds: xr.Dataset) -> dict[str, bool]:
     slips = ds.slip.values
     positive = slips > 0
-    final = ds.correct_rate.isel(budget=-1)
+    pair, transition = ds.sel(reward_key="pair"), ds.sel(reward_key="transition")
+    final = pair.correct_rate.isel(budget=-1)
     trivial = final.sel(technique="trivial_bayes").values
-    swings = ds.mean_swings.sel(technique="trivial_bayes").values
-    pvalues = ds.normaltest_pvalue
+    swings = pair.mean_swings.sel(technique="trivial_bayes").values
+    pvalues = pair.normaltest_pvalue
+    keyed_trivial = transition.correct_rate.isel(budget=-1).sel(technique="trivial_bayes").values
+    keyed_p = transition.normaltest_pvalue.sel(pair_kind=["goal_slip", "goal_entry"]).values
     return {
-        "rewards_normal_exactly_at_slip_0": bool(ds.fraction_non_normal.values[0] == 0),
+        "rewards_normal_exactly_at_slip_0": bool(pair.fraction_non_normal.values[0] == 0),
         "rewards_non_normal_at_every_slip_above_0": bool(
-            np.all(ds.fraction_non_normal.values[positive] > 0)
+            np.all(pair.fraction_non_normal.values[positive] > 0)
         ),
         "normaltest_rejects_every_slip_mixture": bool(
             np.all(pvalues.values[positive] < NORMALITY_LEVEL)
@@ -409,6 +516,24 @@ def _checks(ds: xr.Dataset) -> dict[str, bool]:
         "trivial_bayes_errs_more_under_slip": bool(np.all(trivial[positive] < trivial[0])),
         "trivial_bayes_swings_more_under_slip": bool(
             np.all(swings[positive] >= SWING_RATIO * swings[0])
+        ),
+        "transition_keyed_rewards_normal_at_every_slip": bool(
+            np.all(transition.fraction_non_normal.values == 0)
+        ),
+        "normaltest_keeps_every_transition_key": bool(
+            np.all(np.isfinite(keyed_p)) and np.all(keyed_p > NORMALITY_LEVEL)
+        ),
+        # At slip 0 every pair has one next state, so both keyings score the
+        # same statistics: run by run, the same settling step and swings.
+        "transition_keys_restore_trivial_bayes_under_slip": bool(
+            np.all(keyed_trivial[positive] >= CONVERGED_RATE)
+            and np.all(keyed_trivial[positive] > trivial[positive])
+        ),
+        "keyings_agree_at_slip_0": all(
+            np.array_equal(
+                pair[name].values[:, 0], transition[name].values[:, 0], equal_nan=True
+            )
+            for name in ("steps_to_settle", "num_swings")
         ),
     }
 
@@ -439,14 +564,16 @@ def run(
     **overrides
         Replace entries of ``SIZES[profile]`` (``slips``, ``num_seeds``,
         ``num_steps``, ``budgets``, ``seed_chunk``, ``num_normality_samples``,
-        ``num_curve_points``).
+        ``num_curve_points``, ``prior_tau``: ``"moment"`` or the target
+        prior's pseudo-count :math:`\tau_0`).
 
     Returns
     -------
     xarray.Dataset
-        A labelled result over ``technique`` (:data:`METHODS`), ``slip``, ``budget``,
-        ``curve_step``, ``run``, ``pair_kind``, ``quantile`` and ``pair``
-        (see the module docstring), with checks and ``claim_holds[claim, slip]``.
+        A labelled result over ``reward_key`` (:data:`~btlt_ppl.keys.REWARD_KEYS`),
+        ``technique`` (:data:`METHODS`), ``slip``, ``budget``, ``curve_step``,
+        ``run``, ``pair_kind``, ``quantile`` and ``pair`` (see the module
+        docstring), with checks and ``claim_holds[claim, reward_key, slip]``.
 
     Raises
     ------
@@ -460,8 +587,16 @@ def run(
     per_slip_normal = []
     for i, slip in enumerate(slips):
         rng = np.random.default_rng([seed, _NORMALITY_TAG, i])
-        per_slip_normal.append(_non_normality(_library(slip), rng, sizes["num_normality_samples"]))
-    normal = {k: np.stack([d[k] for d in per_slip_normal]) for k in per_slip_normal[0]}
+        libraries = {k: _library(slip, k) for k in REWARD_KEYS}
+        per_slip_normal.append(_non_normality(libraries, rng, sizes["num_normality_samples"]))
+
+    def normal(name, reward_keys=REWARD_KEYS):
+        """``name`` over [reward_key, slip, ...] (or [slip, ...] for one key)."""
+        stacked = np.stack(
+            [np.stack([d[k][name] for d in per_slip_normal]) for k in np.atleast_1d(reward_keys)]
+        )
+        return stacked if isinstance(reward_keys, tuple) else stacked[0]
+
     sweep = Sweep(
         name="slip",
         chunk_fn=partial(_slip_chunk, sizes=sizes),
@@ -473,57 +608,64 @@ def run(
         config=sizes,
     )
     per_run = runner(sweep)
-    # [technique, slip, run, ...]
-    loc = {k: per_run[k].transpose("technique", "slip", "replication", ...).values for k in _METRIC_DIMS}
+    # [reward_key, technique, slip, run, ...]
+    loc = {
+        k: per_run[k].transpose("reward_key", "technique", "slip", "replication", ...).values
+        for k in _METRIC_DIMS
+    }
     is_bayes = np.array([m in PROBABILISTIC for m in METHODS])[:, None, None]
+    run_axis = 3
 
-    correct_rate = loc["correct_at"].mean(axis=2)
-    confident_rate = np.where(is_bayes, loc["confident_at"].mean(axis=2), np.nan)
+    correct_rate = loc["correct_at"].mean(axis=run_axis)
+    confident_rate = np.where(is_bayes, loc["confident_at"].mean(axis=run_axis), np.nan)
     # A run that never settles counts as +inf: the median is inf when more than
     # half the runs have not settled within num_steps.
-    median_settle = np.median(np.nan_to_num(loc["steps_to_settle"], nan=np.inf), axis=2)
+    median_settle = np.median(np.nan_to_num(loc["steps_to_settle"], nan=np.inf), axis=run_axis)
     median_confident = np.where(
         is_bayes[..., 0],
-        np.median(np.nan_to_num(loc["steps_to_confident"], nan=np.inf), axis=2),
+        np.median(np.nan_to_num(loc["steps_to_confident"], nan=np.inf), axis=run_axis),
         np.nan,
     )
-    ms, msr = ("technique", "slip"), ("technique", "slip", "run")
+    ks, kp = ("reward_key", "slip"), ("reward_key", "slip", "pair_kind")
+    ms, msr = ("reward_key", "technique", "slip"), ("reward_key", "technique", "slip", "run")
     data_vars = {
-        "fraction_non_normal": (("slip",), normal["fraction_non_normal"]),
-        "abs_skewness_quantile": (("slip", "quantile"), normal["abs_skewness_quantile"]),
-        "excess_kurtosis_quantile": (("slip", "quantile"), normal["excess_kurtosis_quantile"]),
-        "pair_skewness": (("slip", "pair"), normal["pair_skewness"]),
-        "pair_excess_kurtosis": (("slip", "pair"), normal["pair_excess_kurtosis"]),
-        "kind_pair": (("pair_kind",), normal["kind_pair"][0]),
-        "kind_skewness": (("slip", "pair_kind"), normal["kind_skewness"]),
-        "kind_excess_kurtosis": (("slip", "pair_kind"), normal["kind_excess_kurtosis"]),
-        "normaltest_pvalue": (("slip", "pair_kind"), normal["normaltest_pvalue"]),
+        "fraction_non_normal": (ks, normal("fraction_non_normal")),
+        "max_abs_shape": (ks, normal("max_abs_shape")),
+        "abs_skewness_quantile": (ks + ("quantile",), normal("abs_skewness_quantile")),
+        "excess_kurtosis_quantile": (ks + ("quantile",), normal("excess_kurtosis_quantile")),
+        "pair_skewness": (("slip", "pair"), normal("pair_skewness", "pair")),
+        "pair_excess_kurtosis": (("slip", "pair"), normal("pair_excess_kurtosis", "pair")),
+        "kind_pair": (("pair_kind",), normal("kind_pair", "pair")[0]),
+        "kind_skewness": (kp, normal("kind_skewness")),
+        "kind_excess_kurtosis": (kp, normal("kind_excess_kurtosis")),
+        "normaltest_pvalue": (kp, normal("normaltest_pvalue")),
         "correct_rate": (ms + ("budget",), correct_rate),
         "confident_rate": (ms + ("budget",), confident_rate),
-        "correct_curve": (ms + ("curve_step",), loc["correct_curve"].mean(axis=2)),
+        "correct_curve": (ms + ("curve_step",), loc["correct_curve"].mean(axis=run_axis)),
         "confident_curve": (
             ms + ("curve_step",),
-            np.where(is_bayes, loc["confident_curve"].mean(axis=2), np.nan),
+            np.where(is_bayes, loc["confident_curve"].mean(axis=run_axis), np.nan),
         ),
-        "settled_fraction": (ms, np.isfinite(loc["steps_to_settle"]).mean(axis=2)),
+        "settled_fraction": (ms, np.isfinite(loc["steps_to_settle"]).mean(axis=run_axis)),
         "median_steps_to_settle": (ms, median_settle),
         "median_steps_to_confident": (ms, median_confident),
-        "mean_swings": (ms, loc["num_swings"].mean(axis=2)),
+        "mean_swings": (ms, loc["num_swings"].mean(axis=run_axis)),
         "steps_to_settle": (msr, loc["steps_to_settle"]),
         "steps_to_confident": (msr, np.where(is_bayes, loc["steps_to_confident"], np.nan)),
         "num_swings": (msr, loc["num_swings"]),
         "target": (("run",), np.arange(sizes["num_seeds"]) % LIBRARY["num_tasks"]),
-        "claim_holds": (("claim", "slip"), _claims(correct_rate, median_settle)),
+        "claim_holds": (("claim", "reward_key", "slip"), _claims(correct_rate, median_settle)),
     }
     coords = {
+        "reward_key": list(REWARD_KEYS),
         "technique": list(METHODS),
         "slip": slips,
         "budget": sizes["budgets"],
         "curve_step": curve_steps(sizes["num_steps"], sizes["num_curve_points"]),
         "run": np.arange(sizes["num_seeds"]),
         "pair_kind": list(PAIR_KINDS),
-        "quantile": [0.5, 0.9, 1.0],
-        "pair": normal["visitable_pair"][0],
+        "quantile": list(QUANTILES),
+        "pair": normal("visitable_pair", "pair")[0],
         "claim": list(CLAIMS),
     }
     settings = dict(
@@ -533,8 +675,8 @@ def run(
         confident=CONFIDENT,
         normality_level=NORMALITY_LEVEL,
         policy="random",
-        target_prior="across_library_prior(tau='moment')",
-        reward_key="pair",
+        target_prior=f"across_library_prior(tau={sizes['prior_tau']!r})",
+        reward_keys=list(REWARD_KEYS),
         **sizes,
     )
     ds = xr.Dataset(data_vars, coords=coords)
@@ -542,26 +684,53 @@ def run(
 
 
 def table(result: xr.Dataset) -> pd.DataFrame:
-    """The suite's summary table: one row per method and slip, from a saved result."""
+    """The suite's summary table, from a saved result.
+
+    One row per method and slip; each figure of merit has a column per keying,
+    side by side.
+    """
     rows = []
-    for method in result.technique.values:
-        for slip in result.slip.values:
-            one = result.sel(technique=method, slip=slip)
-            row = {"technique": str(method), "slip": float(slip)}
-            row |= {
-                f"right@{b}": float(one.correct_rate.sel(budget=b)) for b in result.budget.values
-            }
-            row |= {
-                f"P>=0.95@{b}": float(one.confident_rate.sel(budget=b))
-                for b in result.budget.values
-            }
-            row |= {
-                "median steps to settle": float(one.median_steps_to_settle),
-                "median steps to P>=0.95": float(one.median_steps_to_confident),
-                "mean swings": float(one.mean_swings),
-            }
-            rows.append(row)
-    return pd.DataFrame(rows).set_index(["technique", "slip"])
+    for reward_key in result.reward_key.values:
+        for method in result.technique.values:
+            for slip in result.slip.values:
+                one = result.sel(reward_key=reward_key, technique=method, slip=slip)
+                row = {"reward_key": str(reward_key), "technique": str(method), "slip": float(slip)}
+                row |= {
+                    f"right@{b}": float(one.correct_rate.sel(budget=b))
+                    for b in result.budget.values
+                }
+                row |= {
+                    f"P>=0.95@{b}": float(one.confident_rate.sel(budget=b))
+                    for b in result.budget.values
+                }
+                row |= {
+                    "median steps to settle": float(one.median_steps_to_settle),
+                    "median steps to P>=0.95": float(one.median_steps_to_confident),
+                    "mean swings": float(one.mean_swings),
+                }
+                rows.append(row)
+    return (
+        pd.DataFrame(rows)
+        .set_index(["technique", "slip", "reward_key"])
+        .unstack("reward_key")
+        .reindex(
+            pd.MultiIndex.from_product(
+                [result.technique.values, result.slip.values], names=["technique", "slip"]
+            )
+        )
+        .reindex(columns=list(result.reward_key.values), level="reward_key")
+    )
+
+
+def _grouped_bars(ax, result, values, labels, colors) -> None:
+    """Bars of ``values[group, slip]`` grouped by slip; a transition-keyed group is hatched."""
+    x = np.arange(result.sizes["slip"])
+    width = 0.8 / len(values)
+    for i, (v, label, color) in enumerate(zip(values, labels, colors)):
+        hatch = "//" if "transition" in label else None
+        ax.bar(x + i * width, v, width, label=label, hatch=hatch, color=color)
+    ax.set_xticks(x + width * (len(values) - 1) / 2, [f"{s:g}" for s in result.slip.values])
+    ax.set_xlabel("slip")
 
 
 def _plot_non_normality(result) -> Figure:
@@ -577,65 +746,80 @@ def _plot_non_normality(result) -> Figure:
             alpha=0.6,
             label=f"slip {slip:g}",
         )
+    largest = float(result.max_abs_shape.sel(reward_key="transition").max())
     ax_scatter.set(
         xscale="symlog",
         yscale="symlog",
         xlabel="skewness",
         ylabel="excess kurtosis",
-        title="Exact moments of the non-normal pairs (task 0)",
+        title=f"Pair-keyed moments of the non-normal pairs (task 0)\n"
+        f"transition-keyed: every |shape moment| <= {largest:.1g}",
     )
     ax_scatter.legend()
-    ax_frac.bar([f"{s:g}" for s in result.slip.values], result.fraction_non_normal.values)
-    ax_frac.set(
-        xlabel="slip", ylabel="fraction of pairs", title="Non-normal reward pairs (all tasks)"
+    keys = [str(k) for k in result.reward_key.values]
+    _grouped_bars(
+        ax_frac,
+        result,
+        [result.fraction_non_normal.sel(reward_key=k).values for k in keys],
+        [f"{k}-keyed" for k in keys],
+        ["C0"] * len(keys),
     )
+    ax_frac.set(ylabel="fraction of keys", title="Non-normal reward keys (all tasks)")
+    ax_frac.legend()
     return fig
 
 
 def _plot_localization(result) -> Figure:
-    slips = result.slip.values
-    fig = Figure(figsize=(3.2 * len(slips), 3.6), layout="tight")
-    axes = fig.subplots(1, len(slips), sharey=True, squeeze=False)
+    slips, keys = result.slip.values, result.reward_key.values
+    fig = Figure(figsize=(3.2 * len(slips), 3.4 * len(keys)), layout="tight")
+    axes = fig.subplots(len(keys), len(slips), sharex=True, sharey=True, squeeze=False)
     steps = result.curve_step.values
-    for ax, slip in zip(axes[0], slips):
-        for i, method in enumerate(result.technique.values):
-            one = result.sel(slip=slip, technique=method)
-            (line,) = ax.plot(
-                steps, one.correct_curve.values, color=f"C{i}", label=f"{method} argmax right"
-            )
-            if np.isfinite(one.confident_curve.values).all():
-                ax.plot(
-                    steps,
-                    one.confident_curve.values,
-                    "--",
-                    color=line.get_color(),
-                    label=f"{method} P(true) >= {CONFIDENT}",
+    for row, reward_key in zip(axes, keys):
+        for ax, slip in zip(row, slips):
+            for i, method in enumerate(result.technique.values):
+                one = result.sel(reward_key=reward_key, slip=slip, technique=method)
+                (line,) = ax.plot(
+                    steps, one.correct_curve.values, color=f"C{i}", label=f"{method} argmax right"
                 )
-        ax.set(xscale="log", xlabel="world steps", title=f"slip {slip:g}", ylim=(0, 1.02))
-    axes[0, 0].set_ylabel("fraction of runs")
+                if np.isfinite(one.confident_curve.values).all():
+                    ax.plot(
+                        steps,
+                        one.confident_curve.values,
+                        "--",
+                        color=line.get_color(),
+                        label=f"{method} P(true) >= {CONFIDENT}",
+                    )
+            ax.set(xscale="log", title=f"{reward_key}-keyed, slip {slip:g}", ylim=(0, 1.02))
+        row[0].set_ylabel("fraction of runs")
+    for ax in axes[-1]:
+        ax.set_xlabel("world steps")
     axes[0, -1].legend(fontsize="small", loc="lower right")
-    fig.suptitle("Localization under random exploration (four-corner suite, pair-keyed)")
+    settings = result_settings(result)
+    fig.suptitle(
+        "Localization under random exploration (four-corner suite), pair- against "
+        f"transition-keyed, target prior {settings['target_prior']}"
+    )
     return fig
 
 
 def _plot_swings(result) -> Figure:
     fig = Figure(figsize=(11, 4), layout="tight")
     ax_swing, ax_settle = fig.subplots(1, 2)
-    x = np.arange(result.sizes["slip"])
-    width = 0.8 / result.sizes["technique"]
-    for i, method in enumerate(result.technique.values):
-        one = result.sel(technique=method)
-        ax_swing.bar(x + i * width, one.mean_swings.values, width, label=str(method))
-        ax_settle.bar(x + i * width, one.settled_fraction.values, width, label=str(method))
-    for ax, label in (
-        (ax_swing, "mean argmax swings per run"),
-        (ax_settle, "fraction of runs settled"),
+    groups = [
+        (i, str(m), str(k))
+        for i, m in enumerate(result.technique.values)
+        for k in result.reward_key.values
+    ]
+    labels = [f"{m}, {k}" for _, m, k in groups]
+    colors = [f"C{i}" for i, _, _ in groups]
+    for ax, name, label in (
+        (ax_swing, "mean_swings", "mean argmax swings per run"),
+        (ax_settle, "settled_fraction", "fraction of runs settled"),
     ):
-        ax.set_xticks(
-            x + width * (result.sizes["technique"] - 1) / 2, [f"{s:g}" for s in result.slip.values]
-        )
-        ax.set(xlabel="slip", ylabel=label)
-    ax_swing.legend()
+        values = [result[name].sel(technique=m, reward_key=k).values for _, m, k in groups]
+        _grouped_bars(ax, result, values, labels, colors)
+        ax.set_ylabel(label)
+    ax_swing.legend(fontsize="small", ncol=2)
     return fig
 
 
@@ -648,6 +832,11 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
     }
 
 
+def _rates(final, reward_key, slip) -> str:
+    one = final.sel(reward_key=reward_key, slip=slip)
+    return ", ".join(f"{float(one.sel(technique=m)):.0%} ({m})" for m in METHODS)
+
+
 def describe(result: xr.Dataset) -> str:
     """A short HTML paragraph of what the numbers show, and the summary table."""
     settings = result_settings(result)
@@ -655,38 +844,46 @@ def describe(result: xr.Dataset) -> str:
     budget = int(result.budget.values[-1])
     slip0 = result.slip.values[0]
     worst = result.slip.values[-1]
+    pair_key = result.sel(reward_key="pair")
+    transition = result.sel(reward_key="transition")
     text = [
         (
-            f"Rewards are exactly normal only at slip 0; at slip {worst:g}, "
-            f"{float(result.fraction_non_normal.sel(slip=worst)):.0%} of the pairs are mixtures "
-            f"(median |skewness| {float(result.abs_skewness_quantile.sel(slip=worst, quantile=0.5)):.3g})."
+            f"Pair-keyed rewards are exactly normal only at slip 0; at slip {worst:g}, "
+            f"{float(pair_key.fraction_non_normal.sel(slip=worst)):.0%} of the pairs are mixtures "
+            f"(median |skewness| {float(pair_key.abs_skewness_quantile.sel(slip=worst, quantile=0.5)):.3g}). "
+            f"Transition-keyed rewards are non-normal at "
+            f"{float(transition.fraction_non_normal.max()):.0%} of the keys at any slip "
+            f"(largest |skewness| or |excess kurtosis| {float(transition.max_abs_shape.max()):.1g})."
         ),
-        f"At slip 0, after {budget} steps, the argmax is right in "
-        + ", ".join(f"{float(final.sel(technique=m, slip=slip0)):.0%} ({m})" for m in METHODS)
-        + " of runs; Trivial Bayes, the exact likelihood there, is fastest.",
+        f"At slip 0, after {budget} steps, the argmax is right in {_rates(final, 'pair', slip0)} "
+        "of runs; Trivial Bayes, the exact likelihood there, is fastest"
+        + (
+            ", and both keyings agree run by run."
+            if bool(result.check_passed.sel(check="keyings_agree_at_slip_0"))
+            else "; the keyings DISAGREE there."
+        ),
     ]
     for slip in result.slip.values[1:]:
-        holds = result.claim_holds.sel(slip=slip)
-        text.append(
-            f"Slip {slip:g}: right in "
-            + ", ".join(f"{float(final.sel(technique=m, slip=slip)):.0%} ({m})" for m in METHODS)
-            + "; mean swings "
-            + ", ".join(
-                f"{float(result.mean_swings.sel(technique=m, slip=slip)):.1f}" for m in METHODS
+        sentence = [f"Slip {slip:g}, argmax right after {budget} steps:"]
+        for reward_key in result.reward_key.values:
+            holds = result.claim_holds.sel(slip=slip, reward_key=reward_key)
+            sentence.append(
+                f"{reward_key}-keyed {_rates(final, reward_key, slip)}, BTLT "
+                + ("beats" if bool(holds.sel(claim="btlt_beats_trivial_bayes")) else "does not beat")
+                + " Trivial Bayes and "
+                + (
+                    "settles before"
+                    if bool(holds.sel(claim="btlt_settles_before_mse"))
+                    else "does not settle before"
+                )
+                + " MSE;"
             )
-            + ". BTLT "
-            + ("beats" if bool(holds.sel(claim="btlt_beats_trivial_bayes")) else "does not beat")
-            + " Trivial Bayes and "
-            + (
-                "settles before"
-                if bool(holds.sel(claim="btlt_settles_before_mse"))
-                else "does not settle before"
-            )
-            + " MSE."
-        )
+        text.append(" ".join(sentence)[:-1] + ".")
     text.append(
-        f"Statistics are keyed by {settings['reward_key']}: a pair seen once next to a goal is far from "
-        "its CLT limit, which is where pair-keyed BTLT loses to MSE under slip."
+        f"Target prior {settings['target_prior']}. Pair-keyed, a pair seen once next to a goal is far "
+        "from its CLT limit. Transition-keyed, every reward is normal, so Trivial Bayes is the exact "
+        "likelihood; BTLT scores a key seen n_k times by the target mean, which the target prior pulls "
+        "toward the across-library mean when n_k is small, a pull its Student-t does not include."
     )
     return (
         "<p>" + " ".join(text) + "</p>\n" + table(result).to_html(float_format=lambda v: f"{v:.3g}")

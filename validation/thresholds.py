@@ -21,12 +21,19 @@ four-corner suite (14 tasks, the shared thoroughly learned library of
   ``first_detection`` with never-flagged runs counted as :math:`+\infty` (so it
   is inf when more than half the runs are never flagged).
 
+Every figure of merit is given side by side along ``reward_key`` for both
+keyings of the statistics (:mod:`btlt_ppl.keys`, issue 10): by the pair
+:math:`(s, a)`, the paper's, and by the observed transition :math:`(s, a, s')`,
+given which every reward is normal or constant; transition-keyed, the novelty
+test compares per-transition means.
+
 Random exploration does not depend on the localizer, so each trajectory is
 recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
 replayed (:func:`~btlt_ppl.rollout.replay`) through a localizer whose
 ``critical_value`` and ``novelty_min_samples`` are vmapped over the 30
-settings, with the full library and with the one that leaves out the runs'
-target (every leave-one-out library has 13 tasks, so one compiled function
+settings, under each keying (libraries learned from the same draws, keys from
+the recorded pairs and outcomes), with the full library and with the one that
+leaves out the runs' target (every leave-one-out library has 13 tasks, so one compiled function
 serves them all). The novelty flags are reduced to the figures of merit inside
 the jit. The runs are a :class:`~btlt_ppl.distributed.Sweep` over the target
 task, in chunks of ``runs_per_chunk`` runs of one target, run in-process or on
@@ -37,13 +44,16 @@ Checks: the flags of every run and step are non-increasing in :math:`c` and in
 :math:`m` (an exact property: the argmax does not depend on either, a higher
 :math:`c` raises the bar and a higher :math:`m` tests fewer pairs); the
 multiplicity control: at :math:`c = 0.8, m = 1` nearly every library run is
-falsely flagged; and the paper's claim that ignoring pairs with 6 or fewer
-samples lowers false novelty. Whether the defaults detect held-out tasks
+falsely flagged, and the paper's claim that ignoring pairs with 6 or fewer
+samples lowers false novelty (both pair-keyed); and that transition keys flag
+fewer library runs over the grid. Whether the defaults detect held-out tasks
 better than they falsely flag library ones is recorded in ``claim_holds``, not
 gated: with pair-keyed statistics at slip 0.01 they do not (the z-test is
 fooled by slip mixtures seen a handful of times, which flag library and
 held-out targets alike, while the goal pairs that tell tasks apart rarely reach
-7 samples), a finding rather than a defect.
+7 samples), a finding rather than a defect. Transition-keyed at slip 0.01 the
+defaults flag no library run but detect few held-out ones: a goal transition
+is rarely seen 7 times; smaller ``min_samples`` trade the two.
 """
 
 from __future__ import annotations
@@ -71,6 +81,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
+from btlt_ppl.keys import REWARD_KEYS, key_index
 from btlt_ppl.library import TaskLibrary
 from btlt_ppl.rollout import make_localizer, replay
 
@@ -113,10 +124,12 @@ SIZES = {
         "budgets": [500, 3000],
         "num_curve_points": 30,
     },
+    # 4 runs per task: each run is replayed under both keyings, which doubles
+    # the replay work of the 8 per task that the pair-keyed suite ran.
     "quick": {
         "slip": 0.01,
-        "runs_per_task": 8,
-        "runs_per_chunk": 8,
+        "runs_per_task": 4,
+        "runs_per_chunk": 4,
         "num_steps": 10_000,
         "budgets": [500, 1000, 2000, 5000, 10_000],
         "num_curve_points": 100,
@@ -160,7 +173,7 @@ NOVELTY_TESTS = {"paper_z": _paper_z_flags}
 @partial(jax.jit, static_argnames=("world", "num_steps"))
 def _trajectories(keys, params, localizer, world, num_steps):
     rec = explore(keys, params, localizer, world, num_steps)
-    return rec.pair, rec.reward
+    return rec.pair, rec.outcome, rec.reward
 
 
 @partial(jax.jit, static_argnames="test")
@@ -192,6 +205,11 @@ def _check_sizes(sizes: dict) -> dict:
     return out
 
 
+def _mean_false_novelty(ds: xr.Dataset, reward_key: str):
+    """Mean false-novelty-ever rate of ``reward_key`` over every test and setting at the last budget."""
+    return ds.false_novelty_ever.sel(reward_key=reward_key).isel(budget=-1).mean()
+
+
 def _leave_one_out(library: TaskLibrary, task: int) -> TaskLibrary:
     return library.subset([i for i in range(library.num_tasks) if i != task])
 
@@ -205,7 +223,7 @@ def _metrics(localizer, pairs, rewards, budget_index, curve_index) -> dict:
     return {k: np.stack([m[k] for m in per_test]) for k in per_test[0]}
 
 
-_GRID = ("novelty_test", "confidence", "min_samples")
+_GRID = ("reward_key", "novelty_test", "confidence", "min_samples")
 #: Dimensions of the per-run metrics of :func:`_flag_metrics` in a chunk.
 _METRIC_DIMS = {
     "flagged_at": _GRID + ("replication", "budget"),
@@ -213,8 +231,8 @@ _METRIC_DIMS = {
     "curve": _GRID + ("replication", "curve_step"),
     "first_flag": _GRID + ("replication",),
     "settled_flag": _GRID + ("replication",),
-    "monotone_in_confidence": ("novelty_test", "replication"),
-    "monotone_in_min_samples": ("novelty_test", "replication"),
+    "monotone_in_confidence": ("reward_key", "novelty_test", "replication"),
+    "monotone_in_min_samples": ("reward_key", "novelty_test", "replication"),
 }
 _CASES = ("in_library", "held_out")
 
@@ -223,22 +241,37 @@ def _task_chunk(task, replications, seed, sizes) -> xr.Dataset:
     """Runs ``replications * 14 + task`` (target ``task``): metrics with the full and the leave-one-out library.
 
     The chunk function of the threshold :class:`~btlt_ppl.distributed.Sweep`:
-    run :math:`j` explores with key ``fold_in(fold_in(key(seed), 7), j)``.
-    Variables ``<case>_<metric>`` for the cases ``in_library`` and ``held_out``.
+    run :math:`j` explores with key ``fold_in(fold_in(key(seed), 7), j)``,
+    once, and is replayed under every keying (:data:`~btlt_ppl.keys.REWARD_KEYS`,
+    libraries learned from the same draws). Variables ``<case>_<metric>`` for
+    the cases ``in_library`` and ``held_out``.
     """
-    library = four_corner_library(slip=sizes["slip"], **LIBRARY)
-    runs = jnp.asarray(replications) * library.num_tasks + task
+    libraries = [
+        four_corner_library(slip=sizes["slip"], reward_key=k, **LIBRARY) for k in REWARD_KEYS
+    ]
+    world = libraries[0].world
+    runs = jnp.asarray(replications) * libraries[0].num_tasks + task
     keys = replication_keys(jax.random.fold_in(jax.random.key(seed), _KEY_TAG), runs)
-    params = target_params(library, np.full(runs.shape, task))
-    localizer = make_localizer(library)
-    pairs, rewards = _trajectories(keys, params, localizer, library.world, sizes["num_steps"])
+    params = target_params(libraries[0], np.full(runs.shape, task))
+    pairs, outcomes, rewards = _trajectories(
+        keys, params, make_localizer(libraries[0]), world, sizes["num_steps"]
+    )
     budget_index = jnp.asarray(sizes["budgets"]) - 1
     curve_index = jnp.asarray(curve_steps(sizes["num_steps"], sizes["num_curve_points"])) - 1
-    localizers = {"in_library": localizer, "held_out": make_localizer(_leave_one_out(library, task))}
+    per_key = {case: [] for case in _CASES}
+    for reward_key, library in zip(REWARD_KEYS, libraries):
+        flat = key_index(world, reward_key, pairs, outcomes)
+        localizers = {
+            "in_library": make_localizer(library),
+            "held_out": make_localizer(_leave_one_out(library, task)),
+        }
+        for case, localizer in localizers.items():
+            per_key[case].append(_metrics(localizer, flat, rewards, budget_index, curve_index))
     data = {}
-    for case, case_localizer in localizers.items():
-        metrics = _metrics(case_localizer, pairs, rewards, budget_index, curve_index)
-        data |= {f"{case}_{k}": (_METRIC_DIMS[k], v) for k, v in metrics.items()}
+    for case, metrics in per_key.items():
+        data |= {
+            f"{case}_{k}": (_METRIC_DIMS[k], np.stack([m[k] for m in metrics])) for k in metrics[0]
+        }
     return xr.Dataset(data)
 
 
@@ -317,22 +350,23 @@ def run(
     by_task = np.stack(
         [detected_final[..., targets == task].mean(-1) for task in range(num_tasks)], axis=-1
     )
-    grid = _GRID
+    grid, run_axis = _GRID, len(_GRID)
     data_vars = {
-        "false_novelty_rate": (grid + ("budget",), in_library["flagged_at"].mean(3)),
-        "false_novelty_ever": (grid + ("budget",), in_library["ever_at"].mean(3)),
-        "false_novelty_curve": (grid + ("curve_step",), in_library["curve"].mean(3)),
+        "false_novelty_rate": (grid + ("budget",), in_library["flagged_at"].mean(run_axis)),
+        "false_novelty_ever": (grid + ("budget",), in_library["ever_at"].mean(run_axis)),
+        "false_novelty_curve": (grid + ("curve_step",), in_library["curve"].mean(run_axis)),
         "first_false_novelty": (grid + ("run",), in_library["first_flag"]),
-        "detection_rate": (grid + ("budget",), held_out["flagged_at"].mean(3)),
-        "detection_ever": (grid + ("budget",), held_out["ever_at"].mean(3)),
-        "detection_curve": (grid + ("curve_step",), held_out["curve"].mean(3)),
+        "detection_rate": (grid + ("budget",), held_out["flagged_at"].mean(run_axis)),
+        "detection_ever": (grid + ("budget",), held_out["ever_at"].mean(run_axis)),
+        "detection_curve": (grid + ("curve_step",), held_out["curve"].mean(run_axis)),
         "first_detection": (grid + ("run",), held_out["first_flag"]),
         "settled_detection": (grid + ("run",), held_out["settled_flag"]),
-        "median_detection_delay": (grid, np.median(first, axis=3)),
+        "median_detection_delay": (grid, np.median(first, axis=run_axis)),
         "detection_ever_by_task": (grid + ("task",), by_task),
         "target": (("run",), targets),
     }
     coords = {
+        "reward_key": list(REWARD_KEYS),
         "novelty_test": list(NOVELTY_TESTS),
         "confidence": list(CONFIDENCES),
         "min_samples": list(MIN_SAMPLES),
@@ -346,7 +380,7 @@ def run(
     no_floor = ds.sel(confidence=PAPER_DEFAULT["confidence"], min_samples=1).isel(budget=-1)
     loosest = ds.sel(confidence=min(CONFIDENCES), min_samples=min(MIN_SAMPLES)).isel(budget=-1)
     data_vars["claim_holds"] = (
-        ("claim", "novelty_test"),
+        ("claim", "reward_key", "novelty_test"),
         np.stack(
             [
                 (default.detection_ever > default.false_novelty_ever).values,
@@ -365,10 +399,19 @@ def run(
             and np.all(held_out["monotone_in_min_samples"])
         ),
         "loosest_setting_flags_nearly_every_library_run": bool(
-            np.all(loosest.false_novelty_ever >= LOOSEST_FLAG_RATE)
+            np.all(loosest.false_novelty_ever.sel(reward_key="pair") >= LOOSEST_FLAG_RATE)
+        ),
+        # Transition-keyed, the wall and goal slip mixtures that fool the z-test are
+        # constants or normals. Measured (mean over the grid at the last budget):
+        # quick 0.31 against 0.53 pair-keyed, tiny 0.12 against 0.30.
+        "transition_keys_flag_fewer_library_runs": bool(
+            float(_mean_false_novelty(ds, "transition")) < float(_mean_false_novelty(ds, "pair"))
         ),
         "min_samples_7_lowers_false_novelty": bool(
-            np.all(default.false_novelty_ever < no_floor.false_novelty_ever)
+            np.all(
+                default.false_novelty_ever.sel(reward_key="pair")
+                < no_floor.false_novelty_ever.sel(reward_key="pair")
+            )
         ),
     }
     settings = dict(
@@ -378,7 +421,7 @@ def run(
         paper_default=PAPER_DEFAULT,
         policy="random",
         target_prior="across_library_prior(tau='moment')",
-        reward_key="pair",
+        reward_keys=list(REWARD_KEYS),
         likelihood_min_samples=1,
         num_runs=num_runs,
         **sizes,
@@ -404,34 +447,48 @@ def _heat_map(ax, values: np.ndarray, title: str, fmt: str):
 
 
 def _plot_heat_maps(one: xr.Dataset, test: str) -> Figure:
+    """One row of heat maps per keying, side by side in one figure."""
     budget = int(one.budget.values[-1])
-    panels = (
-        (one.false_novelty_ever.isel(budget=-1), f"false novelty by step {budget}", ".2f"),
-        (one.detection_ever.isel(budget=-1), f"detection by step {budget}", ".2f"),
-        (one.median_detection_delay, "median steps to first detection", ".0f"),
-    )
-    fig = Figure(figsize=(15, 4.2), layout="constrained")
-    for ax, (values, title, fmt) in zip(fig.subplots(1, 3), panels):
-        fig.colorbar(
-            _heat_map(ax, values.transpose("confidence", "min_samples").values, title, fmt), ax=ax
+    keys = [str(k) for k in one.reward_key.values]
+    fig = Figure(figsize=(15, 4.2 * len(keys)), layout="constrained")
+    axes = fig.subplots(len(keys), 3, squeeze=False)
+    for row, reward_key in zip(axes, keys):
+        keyed = one.sel(reward_key=reward_key)
+        panels = (
+            (keyed.false_novelty_ever.isel(budget=-1), f"false novelty by step {budget}", ".2f"),
+            (keyed.detection_ever.isel(budget=-1), f"detection by step {budget}", ".2f"),
+            (keyed.median_detection_delay, "median steps to first detection", ".0f"),
         )
+        for ax, (values, title, fmt) in zip(row, panels):
+            values = values.transpose("confidence", "min_samples").values
+            fig.colorbar(_heat_map(ax, values, f"{reward_key}-keyed: {title}", fmt), ax=ax)
     fig.suptitle(f"Novelty test {test} (red: the paper's c = 0.95, m = 7)")
     return fig
 
 
 def _plot_curves(one: xr.Dataset, test: str) -> Figure:
+    """Rates over time; solid lines pair-keyed, dashed transition-keyed."""
     fig = Figure(figsize=(12, 7.5), layout="constrained")
     axes = fig.subplots(2, 2, sharex=True, sharey=True)
     steps = one.curve_step.values
+    styles = dict(zip(REWARD_KEYS, ("-", "--")))
     for row, (name, label) in enumerate(
         (("false_novelty_curve", "false novelty"), ("detection_curve", "detection"))
     ):
-        by_c = one[name].sel(min_samples=PAPER_DEFAULT["min_samples"])
-        for c in one.confidence.values:
-            axes[row, 0].plot(steps, by_c.sel(confidence=c).values, label=f"c = {c:g}")
-        by_m = one[name].sel(confidence=PAPER_DEFAULT["confidence"])
-        for m in one.min_samples.values:
-            axes[row, 1].plot(steps, by_m.sel(min_samples=m).values, label=f"m = {m}")
+        for reward_key in one.reward_key.values:
+            keyed, style = one[name].sel(reward_key=reward_key), styles[str(reward_key)]
+            by_c = keyed.sel(min_samples=PAPER_DEFAULT["min_samples"])
+            for i, c in enumerate(one.confidence.values):
+                axes[row, 0].plot(
+                    steps, by_c.sel(confidence=c).values, style, color=f"C{i}",
+                    label=f"c = {c:g}, {reward_key}",
+                )
+            by_m = keyed.sel(confidence=PAPER_DEFAULT["confidence"])
+            for i, m in enumerate(one.min_samples.values):
+                axes[row, 1].plot(
+                    steps, by_m.sel(min_samples=m).values, style, color=f"C{i}",
+                    label=f"m = {m}, {reward_key}",
+                )
         axes[row, 0].set(
             ylabel=f"{label} rate (flagged now)",
             title=f"{label}, m = {PAPER_DEFAULT['min_samples']}",
@@ -439,10 +496,10 @@ def _plot_curves(one: xr.Dataset, test: str) -> Figure:
         axes[row, 1].set(title=f"{label}, c = {PAPER_DEFAULT['confidence']}")
     for ax in axes.ravel():
         ax.set(xscale="log", ylim=(-0.02, 1.02))
-        ax.legend(fontsize="small")
+        ax.legend(fontsize="x-small", ncol=2)
     for ax in axes[1]:
         ax.set_xlabel("world steps")
-    fig.suptitle(f"Novelty test {test} over time")
+    fig.suptitle(f"Novelty test {test} over time (solid: pair-keyed, dashed: transition-keyed)")
     return fig
 
 
@@ -457,29 +514,32 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
 
 
 def describe(result: xr.Dataset) -> str:
-    """A short paragraph of what the numbers show."""
+    """A short paragraph of what the numbers show, per novelty test and keying."""
     settings = result_settings(result)
     budget = int(result.budget.values[-1])
     text = []
     for test in result.novelty_test.values:
-        one = result.sel(novelty_test=test).isel(budget=-1)
-        d = one.sel(**PAPER_DEFAULT)
-        loose = one.sel(confidence=min(CONFIDENCES), min_samples=min(MIN_SAMPLES))
-        strict = one.sel(confidence=max(CONFIDENCES), min_samples=max(MIN_SAMPLES))
-        holds = result.claim_holds.sel(novelty_test=test)
-        verdict = (
-            "The test discriminates at the defaults."
-            if bool(holds.sel(claim="defaults_detect_more_than_they_falsely_flag"))
-            else "At the defaults the test does not discriminate: held-out targets are flagged no more "
-            "often than library targets."
-        )
-        text.append(
-            f"{test} at slip {settings['slip']:g}, {settings['num_runs']} runs of {budget} random steps: at the "
-            f"paper's c = 0.95, m = 7, {float(d.false_novelty_ever):.0%} of library targets are flagged novel at "
-            f"least once ({float(d.false_novelty_rate):.0%} at the end) and {float(d.detection_ever):.0%} of "
-            f"held-out targets are detected (median first detection {float(d.median_detection_delay):.0f} steps). "
-            f"The loosest setting (c = {min(CONFIDENCES)}, m = {min(MIN_SAMPLES)}) falsely flags "
-            f"{float(loose.false_novelty_ever):.0%}; the strictest (c = {max(CONFIDENCES)}, m = {max(MIN_SAMPLES)}) "
-            f"detects {float(strict.detection_ever):.0%}. {verdict}"
-        )
+        for reward_key in result.reward_key.values:
+            one = result.sel(novelty_test=test, reward_key=reward_key).isel(budget=-1)
+            d = one.sel(**PAPER_DEFAULT)
+            loose = one.sel(confidence=min(CONFIDENCES), min_samples=min(MIN_SAMPLES))
+            strict = one.sel(confidence=max(CONFIDENCES), min_samples=max(MIN_SAMPLES))
+            holds = result.claim_holds.sel(novelty_test=test, reward_key=reward_key)
+            verdict = (
+                "The test discriminates at the defaults."
+                if bool(holds.sel(claim="defaults_detect_more_than_they_falsely_flag"))
+                else "At the defaults the test does not discriminate: held-out targets are flagged no "
+                "more often than library targets."
+            )
+            text.append(
+                f"{test}, {reward_key}-keyed, at slip {settings['slip']:g}, {settings['num_runs']} runs of "
+                f"{budget} random steps: at the paper's c = 0.95, m = 7, {float(d.false_novelty_ever):.0%} "
+                f"of library targets are flagged novel at least once ({float(d.false_novelty_rate):.0%} at "
+                f"the end) and {float(d.detection_ever):.0%} of held-out targets are detected (median first "
+                f"detection {float(d.median_detection_delay):.0f} steps). The loosest setting "
+                f"(c = {min(CONFIDENCES)}, m = {min(MIN_SAMPLES)}) falsely flags "
+                f"{float(loose.false_novelty_ever):.0%} and detects {float(loose.detection_ever):.0%}; "
+                f"the strictest (c = {max(CONFIDENCES)}, m = {max(MIN_SAMPLES)}) detects "
+                f"{float(strict.detection_ever):.0%}. {verdict}"
+            )
     return "<p>" + "</p>\n<p>".join(text) + "</p>"
