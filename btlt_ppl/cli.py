@@ -78,6 +78,11 @@ def report(
         None, metavar="N", help="Run the sweeps on a LocalCluster of N single-threaded worker processes."
     ),
     resume: bool = typer.Option(False, help="Reuse the sweep chunks that an interrupted run left beside OUT."),
+    reward_key: str = typer.Option(
+        "pair",
+        help="Key the library statistics of the suites that take one by pair (s, a), the paper's, or by "
+        "transition (s, a, s'); the slip and threshold suites show both side by side.",
+    ),
 ) -> None:
     """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
@@ -100,6 +105,7 @@ def report(
             scheduler=scheduler,
             dask_local=dask_local,
             resume=resume,
+            reward_key=reward_key,
         )
     except ReportError as err:
         typer.echo(f"error: {err}", err=True)

@@ -17,7 +17,10 @@ A suite whose ``run`` takes ``runner`` gets a
 cluster of ``scheduler`` or ``dask_local``, and their chunks are stored, as
 they finish, in ``.<out>.chunks/`` beside the report, kept until the report is
 complete, so that ``resume=True`` after a crash or Ctrl-C recomputes only the
-missing chunks.
+missing chunks. A suite whose ``run`` takes ``reward_key`` gets the report's
+``reward_key`` (:mod:`btlt_ppl.keys`): the keying of the library it
+localizes with; the slip and threshold suites take none, since they show both
+keyings side by side.
 """
 
 from __future__ import annotations
@@ -110,7 +113,14 @@ def _versions() -> dict[str, str]:
 
 
 def _run_suite(
-    name: str, module_name: str, profile: str, seed: int, build: Path, progress: bool, runner=None
+    name: str,
+    module_name: str,
+    profile: str,
+    seed: int,
+    build: Path,
+    progress: bool,
+    runner=None,
+    reward_key: str = "pair",
 ) -> SuiteOutcome:
     import matplotlib
 
@@ -121,8 +131,10 @@ def _run_suite(
 
     module = importlib.import_module(module_name)
     start = time.perf_counter()
-    sweeps = {"runner": runner} if "runner" in inspect.signature(module.run).parameters else {}
-    result = module.run(profile, seed=seed, progress=progress, **sweeps)
+    parameters = inspect.signature(module.run).parameters
+    options = {"runner": runner, "reward_key": reward_key}
+    options = {k: v for k, v in options.items() if k in parameters}
+    result = module.run(profile, seed=seed, progress=progress, **options)
     wall = time.perf_counter() - start
     path = save_result(result, build / f"{name}.nc")
     saved = load_result(path)
@@ -158,7 +170,15 @@ def _badge(ok: bool) -> str:
     return '<span class="pass">pass</span>' if ok else '<span class="fail">FAIL</span>'
 
 
-def _html(outcomes: list[SuiteOutcome], profile: str, seed: int, versions: dict, build: Path, total: float) -> str:
+def _html(
+    outcomes: list[SuiteOutcome],
+    profile: str,
+    seed: int,
+    versions: dict,
+    build: Path,
+    total: float,
+    reward_key: str = "pair",
+) -> str:
     esc = html.escape
     passed = all(o.passed for o in outcomes)
     rows = []
@@ -187,7 +207,8 @@ def _html(outcomes: list[SuiteOutcome], profile: str, seed: int, versions: dict,
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>btlt_ppl validation report</title><style>{_CSS}</style></head>
 <body><h1>btlt_ppl validation report {_badge(passed)}</h1>
-<p>Profile <b>{esc(profile)}</b>, seed <b>{seed}</b>, total wall time {total:.1f} s.
+<p>Profile <b>{esc(profile)}</b>, seed <b>{seed}</b>, library keyed by <b>{esc(reward_key)}</b>
+(slip and threshold suites: both keyings), total wall time {total:.1f} s.
 Every suite's labelled result is saved beside this page as netCDF; <code>summary.json</code> lists every check.</p>
 <h2>Suites</h2><table><tr><th>suite</th><th>status</th><th>checks passed</th><th>wall time</th></tr>{timing}</table>
 <h2>Every check</h2><table><tr><th>suite</th><th>check</th><th>result</th></tr>{"".join(rows)}</table>
@@ -207,6 +228,7 @@ def build_report(
     scheduler: str | None = None,
     dask_local: int | None = None,
     resume: bool = False,
+    reward_key: str = "pair",
 ) -> list[SuiteOutcome]:
     """Run the suites and write the report folder ``out`` atomically.
 
@@ -235,6 +257,9 @@ def build_report(
     resume : bool
         Reuse the chunks that an interrupted run with the same settings left
         in ``.<out>.chunks/``.
+    reward_key : {"pair", "transition"}
+        Keying of the library of every suite whose ``run`` takes
+        ``reward_key`` (:mod:`btlt_ppl.keys`); recorded in ``summary.json``.
 
     Returns
     -------
@@ -245,7 +270,8 @@ def build_report(
     ReportError
         For an unknown profile or suite, an existing ``out`` without
         ``force``, an unwritable destination, both ``scheduler`` and
-        ``dask_local``, or Dask missing for them; nothing is written then.
+        ``dask_local``, Dask missing for them, or an unknown ``reward_key``;
+        nothing is written then.
     """
     if profile not in PROFILES:
         raise ReportError(f"profile must be one of {PROFILES}; got {profile!r}")
@@ -256,6 +282,10 @@ def build_report(
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
     from btlt_ppl.distributed import SweepRunner, dask_client
+    from btlt_ppl.keys import REWARD_KEYS
+
+    if reward_key not in REWARD_KEYS:
+        raise ReportError(f"reward_key must be one of {REWARD_KEYS}; got {reward_key!r}")
 
     if scheduler is not None and dask_local is not None:
         raise ReportError("give --scheduler or --dask-local, not both")
@@ -278,7 +308,11 @@ def build_report(
             for name in names:
                 if progress:
                     print(f"[btlt report] {name} ...", flush=True)
-                outcomes.append(_run_suite(name, SUITES[name], profile, int(seed), build, progress, runner))
+                outcomes.append(
+                    _run_suite(
+                        name, SUITES[name], profile, int(seed), build, progress, runner, reward_key
+                    )
+                )
                 if progress:
                     o = outcomes[-1]
                     print(
@@ -290,6 +324,7 @@ def build_report(
         summary = {
             "profile": profile,
             "seed": int(seed),
+            "reward_key": reward_key,
             "passed": all(o.passed for o in outcomes),
             "total_wall_seconds": total,
             "versions": versions,
@@ -305,7 +340,7 @@ def build_report(
             },
         }
         (build / "summary.json").write_text(json.dumps(summary, indent=2))
-        (build / "index.html").write_text(_html(outcomes, profile, int(seed), versions, build, total))
+        (build / "index.html").write_text(_html(outcomes, profile, int(seed), versions, build, total, reward_key))
         build.chmod(0o755)
         _replace_dir(build, out)
     except BaseException:
