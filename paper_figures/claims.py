@@ -31,6 +31,8 @@ FIGURES = (
     "fig_mse_vs_btlt",
     "fig_novelty",
     "fig_two_goal",
+    "fig_dendrogram",
+    "fig_transfer",
 )
 
 

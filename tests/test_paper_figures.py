@@ -22,6 +22,8 @@ EXPECTED = {
     "fig_mse_vs_btlt": ("settle_step",),
     "fig_novelty": ("flagged_fraction", "ever_flagged", "entries_before_flag"),
     "fig_two_goal": ("p_base_quartiles", "max_p_base_before_far", "far_entries_to_flag"),
+    "fig_dendrogram": ("fc_linkage", "tc_linkage", "tc_label", "tc_ari"),
+    "fig_transfer": ("learning_curve", "margin_over_scratch", "margin_se"),
 }
 COMMITTED = Path(claims.__file__).parent
 
