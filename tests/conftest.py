@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 
-def _fake_suite(passed=True, interrupt=False):
+def _fake_suite(passed=True, interrupt=False, keyed=False):
     """A module that follows the report's suite contract, in milliseconds."""
     from btlt_ppl import report
     from btlt_ppl.validation._result import make_result
@@ -28,12 +28,17 @@ def _fake_suite(passed=True, interrupt=False):
     module.TITLE = "A fake suite"
     module.SIZES = {p: {} for p in report.PROFILES}
 
-    def run(profile, seed=0, progress=True):
+    def run(profile, seed=0, progress=True, **options):
         if interrupt:
             raise KeyboardInterrupt
-        return make_result(
-            "fake", {"x": (("i",), np.arange(3.0) + seed)}, {"x_is_fine": passed}, {"seed": seed, "profile": profile}
-        )
+        settings = {"seed": seed, "profile": profile, **options}
+        return make_result("fake", {"x": (("i",), np.arange(3.0) + seed)}, {"x_is_fine": passed}, settings)
+
+    if keyed:
+        unkeyed = run
+
+        def run(profile, seed=0, progress=True, reward_key="pair"):
+            return unkeyed(profile, seed, progress, reward_key=reward_key)
 
     def plot(result):
         import matplotlib.pyplot as plt

@@ -73,3 +73,17 @@ def test_same_seed_gives_identical_results(tmp_path, fake_report_suite):
     for name in ("a", "b"):
         report.build_report(tmp_path / name, profile="tiny", seed=1, progress=False)
     assert (tmp_path / "a" / "fake.nc").read_bytes() == (tmp_path / "b" / "fake.nc").read_bytes()
+
+
+def test_reward_key_reaches_suites_that_take_it_and_bad_keys_are_refused(tmp_path, fake_report_suite):
+    from btlt_ppl.validation._result import load_result, result_settings
+
+    fake_report_suite(keyed=True)
+    out = tmp_path / "rep"
+    result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--reward-key", "transition"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "summary.json").read_text())["reward_key"] == "transition"
+    assert result_settings(load_result(out / "fake.nc"))["reward_key"] == "transition"
+    bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "b"), "--profile", "tiny", "--reward-key", "state"])
+    assert bad.exit_code == 2 and "reward_key" in bad.output
+    assert not (tmp_path / "b").exists()

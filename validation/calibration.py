@@ -73,6 +73,7 @@ import xarray as xr
 from scipy import stats
 from tqdm import tqdm
 
+from btlt_ppl.keys import check_reward_key, key_index
 from btlt_ppl.localize import btlt_log_likelihood, task_posterior
 from btlt_ppl.normal_gamma import NormalGamma
 from btlt_ppl.rollout import run_localization
@@ -237,7 +238,7 @@ def _episodes(library, sizes, key, progress):
         truth.append(np.full(sizes["num_seeds"], target))
         # counts[budget, seed, pair]: visits among the first `budget` steps.
         first = np.arange(budgets[-1])[None] < budgets[:, None]
-        pair = ds["pair"].values
+        pair = np.asarray(key_index(library.world, library.reward_key, ds["pair"].values, ds["outcome"].values))
         flat = (
             np.arange(len(budgets))[:, None, None] * pair.shape[0] + np.arange(pair.shape[0])[None, :, None]
         )
@@ -256,13 +257,20 @@ def _episodes(library, sizes, key, progress):
     )
 
 
-def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.Dataset:
+def run(
+    profile: str = "quick", seed: int = 0, progress: bool = True, reward_key: str = "pair", **overrides
+) -> xr.Dataset:
     """Run the calibration suite (module docstring).
 
     Parameters
     ----------
     profile : {"tiny", "quick", "paper"}
         Sizes from :data:`SIZES`.
+    reward_key : {"pair", "transition"}
+        Keying of the library's statistics (:mod:`btlt_ppl.keys`). The gate
+        ``trivial_bayes_miscalibrated_under_slip`` is the paper's negative
+        control and applies to pair keys only: keyed by transition the rewards
+        are normal and Trivial Bayes is the exact likelihood.
     seed : int
         Target ``i``'s agents use ``fold_in(key_episodes, i)`` with
         ``key_episodes, key_synthetic = split(key(seed))``; the consistency
@@ -290,7 +298,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         For an unknown profile or override, or invalid sizes.
     """
     sizes = _check_sizes(profile, overrides)
-    library = four_corner_library(slip=sizes["slip"])
+    library = four_corner_library(slip=sizes["slip"], reward_key=check_reward_key(reward_key))
     key_episodes, key_synthetic = jax.random.split(jax.random.key(seed))
     grid, truth, mse_best, counts = _episodes(library, sizes, key_episodes, progress)
     flat = NormalGamma(*(jnp.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior))
@@ -324,8 +332,9 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     checks = {
         "btlt_synthetic_within_consistency_bound": bool(within[index["btlt_synthetic"]].all()),
         "overconfident_control_flagged": bool(not within[index["btlt_synthetic_overconfident"]].all()),
-        "trivial_bayes_miscalibrated_under_slip": bool(not within[index["trivial_bayes"]].all()),
     }
+    if reward_key == "pair":
+        checks["trivial_bayes_miscalibrated_under_slip"] = bool(not within[index["trivial_bayes"]].all())
     pb, pbin = ("predictor", "budget"), ("predictor", "bin")
     data_vars = {
         "ece": (pb, ece),
@@ -355,6 +364,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         policy="random",
         prior_tau="moment",
         library="four_corner_library(num_tasks=14, samples_per_pair=10000, seed=0)",
+        reward_key=reward_key,
         **sizes,
     )
     return make_result("calibration", data_vars, checks, settings, coords)
