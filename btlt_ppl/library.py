@@ -32,6 +32,7 @@ folder, then :func:`os.replace`).
 from __future__ import annotations
 
 import json
+from functools import partial
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -359,6 +360,19 @@ def sample_pair_stats(
     )
 
 
+@partial(jax.jit, static_argnames=("world", "samples_per_pair", "reward_key"))
+def _learn_tasks(keys, tasks, prior, gamma, world, samples_per_pair, reward_key):
+    """Posteriors and Q* of every task; compiled once per world, size and keying."""
+
+    def learn(args):
+        key, params = args
+        stats = sample_pair_stats(key, world, params, samples_per_pair, reward_key)
+        return posterior(prior, stats), value_iteration(world, params, gamma=gamma)
+
+    # lax.map, not vmap: one task's value iteration in memory at a time.
+    return jax.lax.map(learn, (keys, tasks))
+
+
 def build_library(
     tasks,
     world: GridWorld | None = None,
@@ -425,15 +439,9 @@ def build_library(
     if len(names) != num_tasks:
         raise ValueError(f"names must have one entry per task ({num_tasks}); got {len(names)}")
 
-    def learn(args):
-        key, params = args
-        stats = sample_pair_stats(key, world, params, samples_per_pair, reward_key)
-        return posterior(prior, stats), value_iteration(world, params, gamma=gamma)
-
-    # lax.map, not vmap: one task's value iteration in memory at a time.
     keys = jax.random.split(key, num_tasks)
-    post, q = jax.jit(lambda keys, tasks: jax.lax.map(learn, (keys, tasks)))(
-        keys, jax.tree.map(jnp.asarray, tasks)
+    post, q = _learn_tasks(
+        keys, jax.tree.map(jnp.asarray, tasks), prior, gamma, world, int(samples_per_pair), reward_key
     )
     post = NormalGamma(*(np.asarray(x) for x in post))
     q = np.asarray(q)

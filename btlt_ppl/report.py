@@ -49,6 +49,7 @@ SUITES = {
     "slip": "btlt_ppl.validation.slip",
     "thresholds": "btlt_ppl.validation.thresholds",
     "calibration": "btlt_ppl.validation.calibration",
+    "similarity": "btlt_ppl.validation.similarity",
     "novelty": "btlt_ppl.validation.novelty",
     "transfer": "btlt_ppl.validation.transfer",
 }
