@@ -31,6 +31,7 @@ FIGURES = (
     "fig_mse_vs_btlt",
     "fig_novelty",
     "fig_two_goal",
+    "fig_transition_keys",
     "fig_dendrogram",
     "fig_transfer",
 )

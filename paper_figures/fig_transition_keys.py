@@ -85,13 +85,23 @@ def claims(ds) -> list[Claim]:
             k: float(ds.final_correct.sel({"reward_key": k, "method": method}).values.mean())
             for k in REWARD_KEYS
         }
+        result = verdict(rate["transition"] > 0.5 > rate["pair"], rate["transition"] > rate["pair"])
+        if result == "yes":
+            reason = ""
+        elif rate["transition"] <= 0.5:
+            reason = f"transition-keyed right in only {fmt(rate['transition'])} of runs"
+        elif rate["pair"] >= 0.5:
+            reason = f"pair keys also right in most runs ({fmt(rate['pair'])}), if fewer than transition keys"
+        else:
+            reason = "pair keys do as well as transition keys"
         rows.append(
             Claim(
                 f"transition_keys_{method}",
                 f"Beyond the paper: {method.replace('_', ' ')} with transition keys localizes at slip 0.1 in "
                 "most runs; with pair keys it does not.",
                 f"argmax right at step {steps:,}: transition {fmt(rate['transition'])}, pair {fmt(rate['pair'])}.",
-                verdict(rate["transition"] > 0.5 > rate["pair"], rate["transition"] > rate["pair"]),
+                result,
+                reason,
             )
         )
     return rows

@@ -22,6 +22,7 @@ EXPECTED = {
     "fig_mse_vs_btlt": ("settle_step",),
     "fig_novelty": ("flagged_fraction", "ever_flagged", "entries_before_flag"),
     "fig_two_goal": ("p_base_quartiles", "max_p_base_before_far", "far_entries_to_flag"),
+    "fig_transition_keys": ("p_true_quartiles", "final_correct", "final_p_true"),
     "fig_dendrogram": ("fc_linkage", "tc_linkage", "tc_label", "tc_ari"),
     "fig_transfer": ("learning_curve", "margin_over_scratch", "margin_se"),
 }
@@ -102,3 +103,14 @@ def test_cli_figures_accepts_only_the_quick_and_paper_profiles():
     result = CliRunner().invoke(cli.app, ["figures", "--profile", "tiny"])
     assert result.exit_code == 2
     assert "quick or paper" in result.output
+
+
+def test_transition_keys_figure_replays_both_keyings_into_ordered_quartiles(results):
+    out, paths = results
+    ds = load_result(paths["fig_transition_keys"][0])
+    assert list(ds.reward_key.values) == ["pair", "transition"]
+    q = ds.p_true_quartiles.transpose("quantile", ...).values
+    assert np.all((q >= 0) & (q <= 1)) and np.all(np.diff(q, axis=0) >= 0)
+    # At slip 0.1 the keyings score different statistics: the replays are not the same.
+    pair, transition = (ds.p_true_quartiles.sel(reward_key=k).values for k in ("pair", "transition"))
+    assert not np.allclose(pair, transition)
