@@ -17,10 +17,10 @@ def main() -> None:
     jax.config.update("jax_enable_x64", True)
 
 
-def _conjugacy_result(seed: int):
-    from btlt_ppl.validation.conjugacy import run_conjugacy
+def _conjugacy_result(seed: int, profile: str = "quick"):
+    from btlt_ppl.validation import conjugacy
 
-    return run_conjugacy(seed)
+    return conjugacy.run(profile, seed=seed)
 
 
 def _exit_on_failure(result) -> None:
@@ -36,11 +36,16 @@ def _exit_on_failure(result) -> None:
 def conjugacy(
     seed: int = typer.Option(0, help="Seeds the datasets and the NUTS chains."),
     out: Path | None = typer.Option(None, help="Folder to write conjugacy.nc into."),
+    profile: str = typer.Option("quick", help="MCMC sizes: tiny, quick (default) or paper."),
 ) -> None:
-    """Check the closed-form posterior against NUTS; exit 1 when a check fails."""
+    """Check the closed-form posterior against NUTS; exit 1 when a check fails, 2 on a bad profile."""
+    from btlt_ppl.validation import conjugacy as suite
     from btlt_ppl.validation._result import format_result, save_result
 
-    result = _conjugacy_result(seed)
+    if profile not in suite.SIZES:
+        typer.echo(f"error: profile must be one of {tuple(suite.SIZES)}; got {profile!r}", err=True)
+        raise typer.Exit(2)
+    result = _conjugacy_result(seed, profile)
     typer.echo(format_result(result))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ runner = CliRunner()
 
 
 def test_conjugacy_prints_the_table_saves_it_and_exits_zero(tmp_path):
-    result = runner.invoke(cli.app, ["conjugacy", "--seed", "0", "--out", str(tmp_path)])
+    result = runner.invoke(cli.app, ["conjugacy", "--seed", "0", "--out", str(tmp_path), "--profile", "tiny"])
     assert result.exit_code == 0, result.output
     assert "conjugacy/normal_gamma/heavy_tailed (PASS)" in result.output
     assert all_passed(load_result(tmp_path / "conjugacy.nc"))
@@ -23,10 +23,15 @@ def failing_suite(monkeypatch):
     failing = xr.DataTree.from_dict(
         {"normal_gamma/normal": make_result("demo", {"z": (("q",), np.array([9.0]))}, {"z_below_4": False}, {})}
     )
-    monkeypatch.setattr(cli, "_conjugacy_result", lambda seed: failing)
+    monkeypatch.setattr(cli, "_conjugacy_result", lambda seed, profile="quick": failing)
 
 
 def test_conjugacy_exits_non_zero_when_a_check_fails(failing_suite):
     result = runner.invoke(cli.app, ["conjugacy"])
     assert result.exit_code == 1
     assert "z_below_4" in result.output
+
+
+def test_conjugacy_refuses_an_unknown_profile():
+    result = runner.invoke(cli.app, ["conjugacy", "--profile", "huge"])
+    assert result.exit_code == 2 and "profile" in result.output

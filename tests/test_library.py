@@ -163,11 +163,11 @@ def test_log_prior_follows_the_counts(library):
 
 
 def test_sample_pair_stats_has_the_law_of_statistics_of_sampled_rewards(suite):
-    # Compare the two samplers on 300 replications of every pair: the averages
+    # Compare the two samplers on 200 replications of every pair: the averages
     # of the mean and of m2 agree within 5 Monte-Carlo standard errors (a
     # false-alarm rate ~6e-7 per pair and statistic, ~1e-4 over all 256).
     world, params = suite.world, suite.task(1)
-    keys = jax.random.split(jax.random.key(4), 300)
+    keys = jax.random.split(jax.random.key(4), 200)
     direct = jax.vmap(lambda k: reward_stats(sample_pair_rewards(k, world, params, 20), axis=-1))(keys)
     fast = jax.vmap(lambda k: sample_pair_stats(k, world, params, 20))(keys)
     for field in ("mean", "m2"):

@@ -99,3 +99,13 @@ def test_novel_target_is_flagged_and_library_target_rarely_early(episodes):
     # Measured: library target falsely flagged in 11 % of seeds by 5,000 steps (pooled).
     assert early_false <= 0.11 + _binomial_margin(0.11, z=3.0)
     assert flagged_novel >= 0.5
+
+
+@pytest.mark.slow
+def test_paper_scale_btlt_localizes_every_seed_by_20000_steps_and_novelty_false_alarms_accumulate():
+    # Measured once (64 seeds, key 2): P(true) >= 0.95 for good in 100 % of seeds by
+    # 20,000 steps, and the paper's novelty test flags the library target in 100 %.
+    ds = run_localization(four_corner_library(slip=0.01), None, TARGET, 20_000, 64, key=jax.random.key(21))
+    settle = _confident_for_good(ds.btlt.values[..., TARGET])
+    assert np.mean(settle <= 20_000) >= 1.0 - _binomial_margin(1.0, n=64)
+    assert np.mean(ds.novel.values.any(-1)) >= 0.9

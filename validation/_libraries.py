@@ -20,6 +20,11 @@ __all__ = ["four_corner_library", "single_goal_library"]
 _LIBRARY_KEY_TAG = 1
 
 
+def _learn(suite, samples_per_pair: int, seed: int, reward_key: str) -> TaskLibrary:
+    key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
+    return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
+
+
 @cache
 def four_corner_library(
     slip: float = 0.01,
@@ -32,8 +37,7 @@ def four_corner_library(
 ) -> TaskLibrary:
     """The paper's four-corner suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
     suite = four_corner_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
-    key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
-    return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
+    return _learn(suite, samples_per_pair, seed, reward_key)
 
 
 @cache
@@ -48,5 +52,4 @@ def single_goal_library(
 ) -> TaskLibrary:
     """The paper's single-goal suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
     suite = single_goal_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
-    key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_KEY_TAG)
-    return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
+    return _learn(suite, samples_per_pair, seed, reward_key)
