@@ -3,6 +3,7 @@
 import json
 
 import matplotlib
+import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli, report
@@ -87,3 +88,24 @@ def test_reward_key_reaches_suites_that_take_it_and_bad_keys_are_refused(tmp_pat
     bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "b"), "--profile", "tiny", "--reward-key", "state"])
     assert bad.exit_code == 2 and "reward_key" in bad.output
     assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.slow
+def test_tiny_report_of_every_real_suite_has_every_section(tmp_path):
+    # About 2-4 minutes: every real suite at its tiny sizes (.ci/run runs the slow tests).
+    import importlib
+
+    out = tmp_path / "rep"
+    outcomes = report.build_report(out, profile="tiny", seed=0, progress=False)
+    assert [o.name for o in outcomes] == list(report.SUITES)
+    page = (out / "index.html").read_text()
+    summary = json.loads((out / "summary.json").read_text())
+    for o in outcomes:
+        title = importlib.import_module(report.SUITES[o.name]).TITLE
+        assert f"id='{o.name}'" in page and title.split(":")[0] in page
+        assert (out / f"{o.name}.nc").exists() and o.figures
+        assert all((out / f).exists() for f in o.figures)
+        assert summary["suites"][o.name]["checks"] == o.checks and o.checks
+        for check in o.checks:
+            assert check.rsplit("/", 1)[-1] in page
+    assert "Settings and versions" in page
