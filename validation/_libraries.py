@@ -14,7 +14,10 @@ import jax
 from btlt_ppl.envs.suites import four_corner_suite, single_goal_suite
 from btlt_ppl.library import TaskLibrary, build_library
 
-__all__ = ["four_corner_library", "single_goal_library"]
+__all__ = ["LIBRARY_SIZES", "four_corner_library", "single_goal_library"]
+
+#: The entries of a suite's sizes that choose its library (besides the seed).
+LIBRARY_SIZES = ("slip", "num_tasks", "samples_per_pair", "width", "height")
 
 #: Library learning keys are derived from the suite seed by folding in this tag.
 _LIBRARY_KEY_TAG = 1

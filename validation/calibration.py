@@ -79,7 +79,8 @@ from btlt_ppl.normal_gamma import NormalGamma
 from btlt_ppl.rollout import run_localization
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation.sbc import OVERCONFIDENCE, resolve_sizes, sample_target_means
+from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.validation.sbc import OVERCONFIDENCE, sample_target_means
 
 __all__ = [
     "LEVEL",

@@ -39,9 +39,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation._libraries import LIBRARY_SIZES, four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation.slip import _check_count, curve_steps, explore, resolve_sizes, target_params
+from btlt_ppl.validation._sizes import check_count as _check_count
+from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.validation.slip import curve_steps, explore, target_params
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from scipy import stats
@@ -220,10 +222,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     """
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     _check_count("seed", seed, 0)
-    library = four_corner_library(
-        slip=sizes["slip"], num_tasks=sizes["num_tasks"], samples_per_pair=sizes["samples_per_pair"],
-        seed=0, width=sizes["width"], height=sizes["height"],
-    )
+    library = four_corner_library(**{k: sizes[k] for k in LIBRARY_SIZES}, seed=0)
     num_runs = library.num_tasks * sizes["runs_per_task"]
     targets = np.arange(num_runs) % library.num_tasks
     key = jax.random.fold_in(jax.random.key(seed), _KEY_TAG)

@@ -77,6 +77,7 @@ from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
+from btlt_ppl.validation._sizes import resolve_sizes
 
 __all__ = [
     "CASES",
@@ -88,7 +89,6 @@ __all__ = [
     "describe",
     "plot",
     "posterior_without_shrinkage",
-    "resolve_sizes",
     "run",
     "sample_target_means",
 ]
@@ -312,22 +312,6 @@ def _case_tree(key, ranks: np.ndarray, quantities, num_draws: int) -> xr.DataTre
             "pit": xr.Dataset({q: (dims, pit[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
         }
     )
-
-
-def resolve_sizes(table: dict, profile: str, overrides: dict) -> dict:
-    """The sizes of ``profile`` in a suite's ``SIZES`` ``table``, with ``overrides`` replacing entries.
-
-    Raises
-    ------
-    ValueError
-        For a profile not in ``table`` or an override that names no size.
-    """
-    if profile not in table:
-        raise ValueError(f"profile must be one of {tuple(table)}; got {profile!r}")
-    unknown = set(overrides) - set(table[profile])
-    if unknown:
-        raise ValueError(f"unknown size overrides {sorted(unknown)}; allowed: {sorted(table[profile])}")
-    return {**table[profile], **overrides}
 
 
 def _check_sizes(profile: str, overrides: dict) -> dict:

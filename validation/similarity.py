@@ -61,7 +61,8 @@ from btlt_ppl.rollout import localization_scan, make_localizer
 from btlt_ppl.similarity import cluster_tasks, distance_matrix
 from btlt_ppl.transfer import target_distances
 from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation.slip import _check_count, resolve_sizes
+from btlt_ppl.validation._sizes import check_count as _check_count
+from btlt_ppl.validation._sizes import resolve_sizes
 
 __all__ = [
     "MEASURES",

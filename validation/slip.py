@@ -70,6 +70,8 @@ import pandas as pd
 import xarray as xr
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
+from btlt_ppl.validation._sizes import check_count as _check_count
+from btlt_ppl.validation._sizes import resolve_sizes
 from matplotlib.figure import Figure
 from scipy import stats
 
@@ -91,7 +93,6 @@ __all__ = [
     "describe",
     "explore",
     "plot",
-    "resolve_sizes",
     "run",
     "table",
     "target_params",
@@ -173,24 +174,6 @@ SWING_RATIO = 2.0
 
 _KEY_TAG = 5  # folded into the seed for the exploration keys
 _NORMALITY_TAG = 6
-
-
-def resolve_sizes(sizes: dict, profile: str, overrides: dict) -> dict:
-    """``sizes[profile]`` with ``overrides`` applied; unknown names raise ``ValueError``."""
-    if profile not in sizes:
-        raise ValueError(f"profile must be one of {tuple(sizes)}; got {profile!r}")
-    resolved = dict(sizes[profile])
-    unknown = set(overrides) - set(resolved)
-    if unknown:
-        raise ValueError(f"unknown size overrides {sorted(unknown)}; allowed: {sorted(resolved)}")
-    resolved.update(overrides)
-    return resolved
-
-
-def _check_count(name: str, value, low: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
-    return int(value)
 
 
 def _check_budgets(budgets, num_steps: int) -> list[int]:

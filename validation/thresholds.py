@@ -66,14 +66,14 @@ import numpy as np
 import xarray as xr
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
+from btlt_ppl.validation._sizes import check_count as _check_count
+from btlt_ppl.validation._sizes import resolve_sizes
 from btlt_ppl.validation.slip import (
     LIBRARY,
     _check_budgets,
-    _check_count,
     _settle_step,
     curve_steps,
     explore,
-    resolve_sizes,
     target_params,
 )
 from jax.scipy.stats import norm

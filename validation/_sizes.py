@@ -1,0 +1,30 @@
+"""Profile sizes shared by the validation suites: one resolver, one integer check."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["check_count", "resolve_sizes"]
+
+
+def resolve_sizes(table: dict, profile: str, overrides: dict) -> dict:
+    """The sizes of ``profile`` in a suite's ``SIZES`` ``table``, with ``overrides`` replacing entries.
+
+    Raises
+    ------
+    ValueError
+        For a profile not in ``table`` or an override that names no size.
+    """
+    if profile not in table:
+        raise ValueError(f"profile must be one of {tuple(table)}; got {profile!r}")
+    unknown = set(overrides) - set(table[profile])
+    if unknown:
+        raise ValueError(f"unknown size overrides {sorted(unknown)}; allowed: {sorted(table[profile])}")
+    return {**table[profile], **overrides}
+
+
+def check_count(name: str, value, low: int = 1) -> int:
+    """``value`` as an int, or ``ValueError`` unless it is an integer >= ``low``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    return int(value)
