@@ -743,7 +743,8 @@ def novelty_test(
 
     These bound the error of one test at one time given normal :math:`z`; the
     localizer tests at every step, which no per-step correction controls
-    (``validation/novelty.py`` measures both). A target pair with
+    (``validation/novelty.py`` measures the per-test type-I error and, for the
+    running fixed-:math:`m` Bonferroni, the error over time). A target pair with
     :math:`\alpha_k \le 1` has infinite variance, hence :math:`z = 0`.
 
     Parameters

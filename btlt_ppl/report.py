@@ -77,10 +77,10 @@ class SuiteOutcome:
 
 
 def _checks(result) -> dict[str, bool]:
-    from btlt_ppl.validation._result import _results
+    from btlt_ppl.validation._result import result_nodes
 
     out = {}
-    for path, ds in _results(result):
+    for path, ds in result_nodes(result):
         prefix = "" if path in ("", ".", "/") else path.strip("/") + "/"
         for name, ok in zip(ds["check"].values, ds["check_passed"].values):
             out[f"{prefix}{name}"] = bool(ok)

@@ -35,6 +35,7 @@ __all__ = [
     "format_result",
     "load_result",
     "make_result",
+    "result_nodes",
     "result_settings",
     "save_result",
 ]
@@ -93,7 +94,7 @@ def result_settings(ds: xr.Dataset) -> dict:
     return json.loads(ds.attrs["settings"])
 
 
-def _results(result):
+def result_nodes(result):
     """``(path, Dataset)`` for every node of ``result`` that holds checks."""
     if isinstance(result, xr.Dataset):
         return [("", result)]
@@ -104,7 +105,7 @@ def failed_checks(result) -> list[str]:
     """Names of the checks that fail, prefixed by the node path for a DataTree."""
     return [
         f"{path}:{name}" if path else str(name)
-        for path, ds in _results(result)
+        for path, ds in result_nodes(result)
         for name, ok in zip(ds["check"].values, ds["check_passed"].values)
         if not ok
     ]
@@ -112,7 +113,7 @@ def failed_checks(result) -> list[str]:
 
 def all_passed(result) -> bool:
     """Whether every check of a Dataset or of every node of a DataTree holds."""
-    return bool(_results(result)) and not failed_checks(result)
+    return bool(result_nodes(result)) and not failed_checks(result)
 
 
 def save_result(result, path) -> Path:
@@ -160,4 +161,4 @@ def _format_dataset(ds: xr.Dataset) -> list[str]:
 
 def format_result(result) -> str:
     """A plain-text table of every one-dimensional variable and every check."""
-    return "\n".join(line for _, ds in _results(result) for line in _format_dataset(ds) + [""])
+    return "\n".join(line for _, ds in result_nodes(result) for line in _format_dataset(ds) + [""])
