@@ -145,8 +145,8 @@ exact = {
     "variance": expected_variance(post),  # E[S^2] = beta'/(alpha' - 1)
 }
 result = assert_matches_mcmc(exact, samples)
-for name, z in zip(result.names, result.z):
-    print(f"{name:>10}: z = {z:+.2f} (threshold {result.threshold:.2f})")
+for name, z, threshold in zip(result.names, result.z, result.threshold):
+    print(f"{name:>10}: z = {z:+.2f} (threshold {threshold:.2f})")
 
 # %% [markdown]
 # The histograms of the NUTS draws lie on the exact marginals: a Student-t

@@ -97,17 +97,27 @@ def test_matches_mcmc_reads_arrays_mappings_datasets_and_datatrees_alike():
     np.testing.assert_array_equal(mcmc_z_test(0.0, posterior["mu"]).z, only_mu.z)
 
 
-def test_matches_mcmc_rejects_calibrated_draws_at_the_declared_rate():
-    num = 2000
+@pytest.mark.parametrize("rate", [RATE, 1e-3])
+def test_matches_mcmc_rejects_calibrated_draws_at_the_declared_rate(rate):
+    # 20,000 quantities of two AR(1) chains of 500 draws, ESS about 115: the short
+    # chains whose noisy MCSE made a normal reference fail 2 times too often at 1e-3.
+    num = 20_000
     draws = _ar1_chains(np.random.default_rng(3), (2, 500, num))
-    z = mcmc_z_test(0.0, draws).z
-    rejected = int(np.sum(np.abs(z) > stats.norm.isf(RATE / 2)))
-    low, high = _rate_bound(num, RATE)
-    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * RATE}"
-    # Bonferroni over 5 quantities keeps the family-wise rate at most RATE.
-    threshold = mcmc_z_test(np.zeros(5), draws[..., :5], alpha=RATE).threshold
-    families = np.abs(z).reshape(-1, 5).max(axis=1) > threshold
-    assert families.sum() <= _rate_bound(families.size, RATE)[1]
+    result = mcmc_z_test(np.zeros(num), draws, alpha=rate)
+    rejected = int(np.sum(result.p_value < rate))
+    low, high = _rate_bound(num, rate)
+    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * rate}"
+    # Bonferroni over 5 quantities keeps the family-wise rate at most the rate.
+    families = result.p_value.reshape(-1, 5).min(axis=1) < rate / 5
+    assert families.sum() <= _rate_bound(families.size, rate)[1]
+
+
+def test_matches_mcmc_refers_z_to_student_t_with_ess_over_3_5_degrees_of_freedom():
+    draws = _ar1_chains(np.random.default_rng(8), (2, 300, 4))
+    result = mcmc_z_test(np.zeros(4), draws)
+    np.testing.assert_allclose(result.dof, result.ess / 3.5)
+    np.testing.assert_allclose(result.p_value, 2 * stats.t.sf(np.abs(result.z), result.ess / 3.5))
+    np.testing.assert_allclose(result.threshold, stats.t.isf(1e-3 / 8, result.ess / 3.5))
 
 
 @pytest.mark.parametrize(
@@ -157,14 +167,33 @@ def test_sbc_bins_have_exact_probabilities_when_they_do_not_divide_the_ranks():
     assert result.statistic[0] == 0
 
 
-def test_sbc_uniform_rejects_calibrated_ranks_at_the_declared_rate():
-    num = 2000
-    # 100 simulations of 19 draws in 10 bins: 10 expected counts per bin.
-    ranks = _sbc_ranks(np.random.default_rng(6), (100, num), num_draws=19)
-    pvalue = sbc_uniformity_test(ranks, 19, num_bins=10).pvalue
-    rejected = int(np.sum(pvalue < RATE))
-    low, high = _rate_bound(num, RATE)
-    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * RATE}"
+@pytest.mark.parametrize("rate", [RATE, 1e-3])
+@pytest.mark.parametrize(
+    ("num_sims", "num_draws", "num_bins"),
+    [(100, 19, 10), (24, 99, None)],
+    ids=["10-per-bin", "2-bins"],
+)
+def test_sbc_uniform_rejects_calibrated_ranks_at_the_declared_rate(rate, num_sims, num_draws, num_bins):
+    # Ranks of a calibrated posterior are uniform on 0..L. 10 expected counts per
+    # bin made the chi-square p-value fail 14 % too often at 1e-3, and 2 bins
+    # (the default for 24 simulations) 3.5 times too rarely; the Monte Carlo p-value is exact.
+    num = 50_000
+    ranks = np.random.default_rng(6).integers(0, num_draws + 1, size=(num_sims, num))
+    pvalue = sbc_uniformity_test(ranks, num_draws, num_bins=num_bins).pvalue
+    rejected = int(np.sum(pvalue < rate))
+    low, high = _rate_bound(num, rate)
+    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * rate}"
+
+
+def test_sbc_pvalue_is_the_same_for_the_same_ranks_and_splits_ties_at_random():
+    ranks = np.random.default_rng(9).integers(0, 20, size=(100, 3))
+    first, again = (sbc_uniformity_test(ranks, 19, num_bins=10).pvalue for _ in range(2))
+    np.testing.assert_array_equal(first, again)
+    # Two parameters with the same counts tie with each other's reference mass
+    # but get their own uniform draw.
+    twins = np.repeat(ranks[:, :1], 2, axis=1)
+    p = sbc_uniformity_test(twins, 19, num_bins=10).pvalue
+    assert p[0] != p[1] and abs(p[0] - p[1]) < 0.05
 
 
 @pytest.mark.parametrize(
@@ -304,3 +333,38 @@ def test_plugin_gives_reproducible_keys_and_switches_sizes(pytester, request):
     (first_7, *_), (second_7, size, flag) = printed(full)
     assert (size, flag) == ("10000", "True") and {first_7, second_7}.isdisjoint({first, second})
     assert "btlt_ppl: full sizes, base seed 7" in full.stdout.str()
+
+
+# --------------------------------------------------------------------------- declared rates at scale
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("shape", "rho"),
+    [((2, 500), 0.8), ((4, 1000), 0.6)],
+    ids=["ess-115", "ess-1000"],
+)
+def test_matches_mcmc_keeps_its_default_rate_over_200_000_replications(shape, rho):
+    # The measurement: at the default alpha = 1e-3 the normal reference
+    # failed 2.4 times too often at ESS 110. 2e5 replications give 200 expected
+    # failures; the 1 - 1e-4 binomial interval is about [150, 255].
+    num, rng = 200_000, np.random.default_rng(12)
+    p_values = np.concatenate(
+        [
+            mcmc_z_test(np.zeros(20_000), _ar1_chains(rng, (*shape, 20_000), rho)).p_value
+            for _ in range(num // 20_000)
+        ]
+    )
+    rejected = int(np.sum(p_values < 1e-3))
+    low, high = _rate_bound(num, 1e-3)
+    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * 1e-3:.0f}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("num_sims", "num_draws"), [(100, 99), (500, 49), (1000, 99)])
+def test_sbc_uniform_keeps_its_default_rate_over_200_000_replications(num_sims, num_draws):
+    num = 200_000
+    ranks = np.random.default_rng(13).integers(0, num_draws + 1, size=(num_sims, num))
+    rejected = int(np.sum(sbc_uniformity_test(ranks, num_draws).pvalue < 1e-3))
+    low, high = _rate_bound(num, 1e-3)
+    assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * 1e-3:.0f}"

@@ -10,8 +10,8 @@ and for checking the false-alarm rate over many replications.
 ========================  =====================================  ============================
 assertion                 null hypothesis                        test
 ========================  =====================================  ============================
-:func:`assert_matches_mcmc`  MCMC means equal the exact values  z with ArviZ MCSE, Bonferroni
-:func:`assert_sbc_uniform`   SBC ranks are uniform              chi-square on bins, Bonferroni
+:func:`assert_matches_mcmc`  MCMC means equal the exact values  z with ArviZ MCSE against Student-t, Bonferroni
+:func:`assert_sbc_uniform`   SBC ranks are uniform              chi-square on bins, Monte Carlo p, Bonferroni
 :func:`assert_coverage`      intervals cover at rate ``level``  exact two-sided binomial
 ========================  =====================================  ============================
 
@@ -29,7 +29,9 @@ A. Vehtari, A. Gelman, D. Simpson, B. Carpenter and P.-C. Bürkner,
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
+from functools import lru_cache
 from typing import NamedTuple
 
 import arviz as az
@@ -55,6 +57,22 @@ DEFAULT_ALPHA = 1e-3
 
 #: ArviZ's MCSE needs a few draws per chain to estimate autocorrelation.
 _MIN_DRAWS = 4
+
+#: The z of :func:`mcmc_z_test` is referred to a Student-t of ESS / this many
+#: degrees of freedom. ArviZ's MCSE is itself estimated from the chain's
+#: autocorrelation, and its noise fattens the tails of z: at an ESS of about
+#: 110 the normal reference fails 2 times too often at 1e-3. Measured over
+#: 2e5 replications each of AR(1) chains (rho 0 to 0.9, ESS 115 to 1,250, 1
+#: to 4 chains), t with ESS/3.5 degrees of freedom fails 0.88 to 1.06 times
+#: the declared rate at 1e-3 and 0.93 to 1.02 times at 0.01 and 0.05: the
+#: MCSE is about as noisy as a standard deviation from ESS/3.5 draws.
+MCSE_DOF_DIVISOR = 3.5
+
+#: Size of the Monte Carlo reference of :func:`sbc_uniformity_test`, in
+#: simulated bin counts: ``max(_MIN_REFERENCE, _REFERENCE_WORK // num_bins)``
+#: null tables, drawn once per (simulations, bins) and cached.
+_REFERENCE_WORK = 20_000_000
+_MIN_REFERENCE = 200_000
 
 
 def _check_alpha(alpha) -> float:
@@ -91,12 +109,16 @@ class McmcTest(NamedTuple):
         effective sample size of the mean (both from ArviZ).
     z : array
         :math:`(\hat q - q) / \mathrm{MCSE}`.
-    threshold : float
-        :math:`z^* = \Phi^{-1}(1 - \alpha / (2m))` for :math:`m` quantities.
+    dof : array
+        :math:`\nu = \mathrm{ESS}/3.5`, the Student-t degrees of freedom of each z.
+    p_value : array
+        Two-sided :math:`p = 2 P(t_\nu > |z|)` per quantity.
+    threshold : array
+        :math:`z^* = t_\nu^{-1}(1 - \alpha / (2m))` per quantity, for :math:`m` quantities.
     alpha : float
         The family-wise false-alarm rate.
     passed : bool
-        Every :math:`|z| \le z^*`.
+        Every :math:`p \ge \alpha/m`.
     """
 
     names: tuple[str, ...]
@@ -105,7 +127,9 @@ class McmcTest(NamedTuple):
     mcse: np.ndarray
     ess: np.ndarray
     z: np.ndarray
-    threshold: float
+    dof: np.ndarray
+    p_value: np.ndarray
+    threshold: np.ndarray
     alpha: float
     passed: bool
 
@@ -148,21 +172,24 @@ def _exact_arrays(exact, names) -> dict[str, np.ndarray]:
 def mcmc_z_test(
     exact, samples, *, alpha: float = DEFAULT_ALPHA, sample_dims=("chain", "draw")
 ) -> McmcTest:
-    r"""z-test of MCMC means against exact values, with the MCSE from ArviZ.
+    r"""z-test of MCMC means against exact values, with the MCSE from ArviZ and a Student-t reference.
 
     For each compared scalar quantity :math:`q` with exact value :math:`q_0`,
 
     .. math::
 
         z = \frac{\hat q - q_0}{\mathrm{MCSE}(\hat q)}, \qquad
-        \text{pass iff } |z| \le \Phi^{-1}\!\left(1 - \frac{\alpha}{2m}\right)
+        \text{pass iff } 2 P(t_\nu > |z|) \ge \frac{\alpha}{m}, \qquad
+        \nu = \frac{\mathrm{ESS}}{3.5},
 
-    with :math:`\hat q` the mean of the draws, the MCSE of
-    ``arviz.mcse(method="mean")`` (autocorrelation-aware) and :math:`m` the
-    number of quantities (Bonferroni: the family-wise false-alarm rate is at
-    most :math:`\alpha`). The rate is asymptotic: it holds when the MCMC central
-    limit theorem does, i.e. for chains long enough that the MCSE is itself
-    well estimated (an ESS of a few hundred).
+    with :math:`\hat q` the mean of the draws, the MCSE and ESS of
+    ``arviz.mcse`` and ``arviz.ess`` (``method="mean"``, autocorrelation-aware)
+    and :math:`m` the number of quantities (Bonferroni: the family-wise
+    false-alarm rate is at most :math:`\alpha`). The Student-t accounts for
+    the noise of the estimated MCSE, which a normal reference ignores
+    (:data:`MCSE_DOF_DIVISOR` records the measurement behind :math:`\nu`); the
+    rate holds when the MCMC central limit theorem does, from an ESS of about
+    100.
 
     Parameters
     ----------
@@ -225,7 +252,9 @@ def mcmc_z_test(
             rows.append((value[index], estimate[index], mcse[index], ess[index]))
     exact_v, estimate_v, mcse_v, ess_v = (np.array(col, dtype=float) for col in zip(*rows))
     z = (estimate_v - exact_v) / mcse_v
-    threshold = float(stats.norm.isf(alpha / (2 * len(names))))
+    dof = np.maximum(ess_v / MCSE_DOF_DIVISOR, 1.0)
+    p_value = 2 * stats.t.sf(np.abs(z), dof)
+    level = alpha / len(names)
     return McmcTest(
         tuple(names),
         exact_v,
@@ -233,9 +262,11 @@ def mcmc_z_test(
         mcse_v,
         ess_v,
         z,
-        threshold,
+        dof,
+        p_value,
+        stats.t.isf(level / 2, dof),
         alpha,
-        bool(np.all(np.abs(z) <= threshold)),
+        bool(np.all(p_value >= level)),
     )
 
 
@@ -273,16 +304,18 @@ def assert_matches_mcmc(
     """
     result = mcmc_z_test(exact, samples, alpha=alpha, sample_dims=sample_dims)
     if not result.passed:
-        bad = np.flatnonzero(np.abs(result.z) > result.threshold)
+        level = result.alpha / len(result.names)
+        bad = np.flatnonzero(result.p_value < level)
         lines = [
             f"  {result.names[i]}: expected {result.exact[i]:.6g}, MCMC mean {result.estimate[i]:.6g}, "
             f"off by {result.estimate[i] - result.exact[i]:+.3g} = {result.z[i]:+.2f} MCSE "
-            f"(MCSE {result.mcse[i]:.3g}, ESS {result.ess[i]:.0f})"
+            f"(|z| > {result.threshold[i]:.2f}; MCSE {result.mcse[i]:.3g}, ESS {result.ess[i]:.0f}, "
+            f"p = {result.p_value[i]:.2g})"
             for i in bad
         ]
         _fail(
             f"MCMC means do not match the exact values: {bad.size} of {len(result.names)} quantities "
-            f"have |z| > {result.threshold:.2f} (family-wise false-alarm rate {result.alpha:g}, Bonferroni)",
+            f"have p < {level:.2g} (family-wise false-alarm rate {result.alpha:g}, Bonferroni)",
             lines,
             err_msg,
         )
@@ -304,7 +337,7 @@ class SbcTest(NamedTuple):
     expected : array
         ``[num_bins]`` expected counts under uniform ranks.
     statistic, pvalue : array
-        Pearson's :math:`X^2` and its :math:`\chi^2_{B-1}` p-value per parameter.
+        Pearson's :math:`X^2` and its Monte Carlo p-value per parameter.
     level : float
         Per-parameter level :math:`\alpha / m`.
     alpha : float
@@ -353,6 +386,44 @@ def _rank_arrays(ranks) -> tuple[list[str], np.ndarray]:
     return names, ranks.reshape(ranks.shape[0], -1)
 
 
+#: Seed of the Monte Carlo reference of :func:`sbc_uniformity_test`: every
+#: call with the same sizes compares with the same null tables.
+_REFERENCE_SEED = 20180412
+
+
+@lru_cache(maxsize=32)
+def _null_statistics(num_sims: int, bin_sizes: tuple[int, ...]) -> np.ndarray:
+    """Sorted Pearson :math:`X^2` of multinomial null tables with these sizes (cached)."""
+    probs = np.asarray(bin_sizes, dtype=float) / sum(bin_sizes)
+    expected = num_sims * probs
+    size = max(_MIN_REFERENCE, _REFERENCE_WORK // len(bin_sizes))
+    rng = np.random.default_rng(_REFERENCE_SEED)
+    chunk = max(1, 2_000_000 // len(bin_sizes))
+    parts = []
+    for start in range(0, size, chunk):
+        counts = rng.multinomial(num_sims, probs, size=min(chunk, size - start))
+        parts.append(np.sum((counts - expected) ** 2 / expected, axis=1))
+    return np.sort(np.concatenate(parts))
+
+
+def _monte_carlo_pvalue(statistic: np.ndarray, counts: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    r"""Randomised Monte Carlo p-values :math:`(G + U(E + 1))/(K + 1)` of each statistic.
+
+    :math:`G` and :math:`E` count the :math:`K` reference statistics above and
+    equal to (within rounding) the observed one; :math:`U \sim U(0, 1)` comes
+    from a generator seeded by the observed counts, so one input always gets
+    one answer, and ties of the discrete :math:`X^2` are split at random, which
+    makes the p-value exactly uniform under the null.
+    """
+    tol = 1e-9 * (1 + np.abs(statistic))
+    below_or_equal = np.searchsorted(reference, statistic + tol, side="right")
+    below = np.searchsorted(reference, statistic - tol, side="left")
+    greater, equal = reference.size - below_or_equal, below_or_equal - below
+    digest = hashlib.sha256(np.ascontiguousarray(counts, dtype=np.int64).tobytes()).digest()
+    u = np.random.default_rng(int.from_bytes(digest[:8], "little")).uniform(size=statistic.shape)
+    return (greater + u * (equal + 1)) / (reference.size + 1)
+
+
 def sbc_uniformity_test(
     ranks, num_draws: int, *, num_bins: int | None = None, alpha: float = DEFAULT_ALPHA
 ) -> SbcTest:
@@ -368,13 +439,18 @@ def sbc_uniformity_test(
 
     .. math::
 
-        X^2 = \sum_b \frac{(c_b - N p_b)^2}{N p_b} \sim \chi^2_{B-1},
-        \qquad p_b = \frac{L_b}{L + 1},
+        X^2 = \sum_b \frac{(c_b - N p_b)^2}{N p_b}, \qquad p_b = \frac{L_b}{L + 1},
 
     and the parameter fails when its p-value is below :math:`\alpha/m` for
-    :math:`m` parameters (Bonferroni). The :math:`\chi^2` law is asymptotic;
-    the default :math:`B` keeps about 10 expected counts per bin, where its
-    false-alarm rate is within a few tenths of a percent of the declared one.
+    :math:`m` parameters (Bonferroni). The p-value is a Monte Carlo one
+    against :math:`K \ge 2\times10^5` multinomial :math:`(N, p)` null tables,
+    drawn once per (N, bins) from a fixed seed and cached, with ties split at
+    random (:func:`_monte_carlo_pvalue`). The :math:`\chi^2_{B-1}` law it
+    replaces is only asymptotic: with 10 expected counts per bin it fails 5 to
+    15 % too often at :math:`10^{-3}`, and with 2 bins it is off by a factor 3
+    either way. The reference's own sampling error moves the false-alarm rate
+    by about :math:`1/\sqrt{\alpha K/m}` relative (3 % at :math:`10^{-3}` with
+    :math:`10^6` tables).
 
     Parameters
     ----------
@@ -423,7 +499,8 @@ def sbc_uniformity_test(
     counts = np.stack([np.bincount(bins[:, j], minlength=num_bins) for j in range(flat.shape[1])])
     expected = num_sims * probs
     statistic = np.sum((counts - expected) ** 2 / expected, axis=1)
-    pvalue = stats.chi2.sf(statistic, num_bins - 1)
+    bin_sizes = tuple(int(n) for n in np.bincount(bin_of_value, minlength=num_bins))
+    pvalue = _monte_carlo_pvalue(statistic, counts, _null_statistics(num_sims, bin_sizes))
     level = alpha / len(names)
     return SbcTest(
         tuple(names),
