@@ -26,8 +26,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpyro.distributions as dist
+from jax.scipy.special import gammaln
 
 from btlt_ppl._checks import (
     check_broadcastable,
@@ -42,6 +44,9 @@ __all__ = [
     "add_reward",
     "empty_stats",
     "expected_variance",
+    "log_gamma_half_ratio",
+    "log_marginal_likelihood",
+    "log_predictive_density",
     "mean_marginal",
     "mean_variance",
     "merge_stats",
@@ -50,6 +55,7 @@ __all__ = [
     "precision_variance",
     "predictive",
     "reward_stats",
+    "sample_reward_stats",
 ]
 
 
@@ -340,3 +346,130 @@ def precision_variance(ng: NormalGamma):
     r""":math:`\mathrm{Var}[\lambda] = \alpha / \beta^2`."""
     return ng.alpha / ng.beta**2
 
+
+
+#: Above this shape the asymptotic series of :func:`log_gamma_half_ratio` is
+#: exact to rounding in float64 (its first omitted term is below 2e-15 there).
+_SERIES_FROM = 20.0
+
+
+def log_gamma_half_ratio(a):
+    r""":math:`\log\Gamma(a + \tfrac12) - \log\Gamma(a)`, the normaliser of a Student-t of :math:`2a` degrees of freedom.
+
+    For :math:`a \ge 20` it is the asymptotic series (Abramowitz and Stegun 6.1.47)
+
+    .. math::
+
+        \tfrac12\log a - \frac1{8a} + \frac1{192a^3} - \frac1{640a^5} + \frac{17}{14336a^7},
+
+    because the difference of two log-gamma values of order :math:`a\log a`
+    loses :math:`\log_{10}(a \log a)` digits: in float32 a library shape of
+    5,000 would carry an error of 0.005 nats into every term. Below 20 the
+    log-gamma functions are used directly.
+    """
+    a = jnp.asarray(a, dtype=_float_dtype(a))
+    large = jnp.maximum(a, _SERIES_FROM)
+    inv = 1 / large
+    inv2 = inv * inv
+    series = 0.5 * jnp.log(large) - inv * (1 / 8 - inv2 * (1 / 192 - inv2 * (1 / 640 - inv2 * 17 / 14336)))
+    small = jnp.minimum(a, _SERIES_FROM)
+    direct = gammaln(small + 0.5) - gammaln(small)
+    return jnp.where(a >= _SERIES_FROM, series, direct)
+
+
+def log_marginal_likelihood(prior: NormalGamma, stats: RewardStats):
+    r"""Log marginal likelihood of rewards under the normal-gamma model: the ratio of its normalising constants.
+
+    Integrating :math:`(M, \lambda) \sim \mathrm{NG}(\theta, \tau, \alpha, \beta)`
+    out of :math:`n` rewards :math:`r_j \sim \mathcal N(M, 1/\lambda)` with
+    statistics :math:`(n, \bar r, m_2)` and posterior
+    :math:`(\theta', \tau', \alpha', \beta')` (:func:`posterior`) gives
+
+    .. math::
+
+        \log p(r_1, \dots, r_n) = \log\Gamma(\alpha') - \log\Gamma(\alpha)
+        + \alpha\log\beta - \alpha'\log\beta'
+        + \tfrac12\log\frac{\tau}{\tau'} - \frac n2 \log(2\pi)
+
+    (DeGroot 1970, section 9.6; it is 0 for :math:`n = 0`). It depends on the
+    rewards only through their statistics, and equals the product of the
+    one-step predictives :func:`log_predictive_density` in any order.
+
+    Raises
+    ------
+    ValueError
+        As :func:`posterior`.
+    """
+    post = posterior(prior, stats)
+    theta, tau, alpha, beta = prior
+    return (
+        gammaln(post.alpha)
+        - gammaln(alpha)
+        + alpha * jnp.log(beta)
+        - post.alpha * jnp.log(post.beta)
+        + 0.5 * (jnp.log(tau) - jnp.log(post.tau))
+        - 0.5 * stats.count * jnp.log(2 * jnp.pi)
+    )
+
+
+def log_predictive_density(ng: NormalGamma, reward):
+    r"""Log density of one new reward under the predictive of ``ng``.
+
+    .. math::
+
+        \log t_{2\alpha}\!\left(r;\ \theta,\ \sqrt{\beta(\tau + 1)/(\alpha\tau)}\right)
+        = \log\frac{\Gamma(\alpha + \frac12)}{\Gamma(\alpha)}
+        - \frac12\log\frac{2\pi\beta(\tau + 1)}{\tau}
+        - \left(\alpha + \frac12\right)\log\!\left(1 + \frac{\tau (r - \theta)^2}{2\beta(\tau + 1)}\right),
+
+    with the normaliser from :func:`log_gamma_half_ratio`.
+    """
+    theta, tau, alpha, beta = ng
+    spread = 2 * beta * (tau + 1) / tau
+    return (
+        log_gamma_half_ratio(alpha)
+        - 0.5 * jnp.log(jnp.pi * spread)
+        - (alpha + 0.5) * jnp.log1p((reward - theta) ** 2 / spread)
+    )
+
+
+def sample_reward_stats(key, ng: NormalGamma, count):
+    r"""Draw :math:`(M, \lambda)` from ``ng`` and the statistics of ``count`` rewards from them, elementwise.
+
+    .. math::
+
+        \lambda \sim \mathrm{Gamma}(\alpha, \beta), \quad
+        M \mid \lambda \sim \mathcal N(\theta, 1/(\tau\lambda)), \quad
+        \bar r \sim \mathcal N(M, 1/(n\lambda)), \quad
+        m_2 \sim \chi^2_{n-1} / \lambda,
+
+    independent given :math:`(M, \lambda)` (Cochran's theorem): exactly the law
+    of :func:`reward_stats` of :math:`n` rewards :math:`r_j \sim \mathcal N(M,
+    1/\lambda)`, drawn in ``O(1)`` per element whatever :math:`n`. Where
+    :math:`n = 0` the statistics are 0.
+
+    Parameters
+    ----------
+    key : jax.random key
+    ng : NormalGamma
+        The law of :math:`(M, \lambda)`, broadcasting against ``count``.
+    count : array
+        :math:`n \ge 0` rewards per element (integer-valued).
+
+    Returns
+    -------
+    (mean, precision, stats) : (array, array, RewardStats)
+        The drawn :math:`M`, :math:`\lambda` and the statistics.
+    """
+    theta, tau, alpha, beta = ng
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for x in (theta, tau, alpha, beta, count)))
+    dtype = _float_dtype(theta, count)
+    key_lambda, key_mean, key_rbar, key_m2 = jax.random.split(key, 4)
+    precision = jax.random.gamma(key_lambda, jnp.broadcast_to(alpha, shape), shape, dtype) / beta
+    mean = theta + jax.random.normal(key_mean, shape, dtype) * jax.lax.rsqrt(tau * precision)
+    n = jnp.broadcast_to(jnp.asarray(count, dtype), shape)
+    safe = jnp.maximum(n, 1)
+    rbar = mean + jax.random.normal(key_rbar, shape, dtype) * jax.lax.rsqrt(safe * precision)
+    chi2 = jax.random.chisquare(key_m2, jnp.maximum(n - 1, 1), shape, dtype)
+    m2 = jnp.where(n >= 2, chi2 / precision, 0.0)
+    return mean, precision, RewardStats(n, jnp.where(n > 0, rbar, 0.0), m2)

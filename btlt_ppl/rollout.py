@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 POLICIES = ("random", "task_switching")
-METHODS = ("btlt", "trivial_bayes", "mse")
+METHODS = ("btlt", "trivial_bayes", "generative", "mse")
 
 
 class StepRecord(NamedTuple):
@@ -64,6 +64,7 @@ class StepRecord(NamedTuple):
     done: jnp.ndarray
     probs_btlt: jnp.ndarray
     probs_trivial: jnp.ndarray
+    probs_generative: jnp.ndarray
     mse_best: jnp.ndarray
     novel: jnp.ndarray
 
@@ -76,12 +77,15 @@ def make_localizer(
     min_samples: int = 1,
     confidence: float = 0.95,
     novelty_min_samples: int = 7,
+    statistic: str = "sample_mean",
 ) -> Localizer:
     """The :class:`Localizer` of ``library``, with the across-library target prior by default.
 
     ``prior_tau`` is the pseudo-count :math:`\\tau_0` of
     :func:`~btlt_ppl.priors.across_library_prior`, used when ``target_prior``
-    is not given.
+    is not given. ``statistic`` is what BTLT and the novelty test score
+    (:mod:`btlt_ppl.localize`): the target's sample mean by default, its
+    posterior mean under the target prior for the paper's literal reading.
     """
     post = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
     if target_prior is None:
@@ -93,6 +97,7 @@ def make_localizer(
         min_samples=min_samples,
         confidence=confidence,
         novelty_min_samples=novelty_min_samples,
+        statistic=statistic,
     )
 
 
@@ -104,6 +109,7 @@ def _record(localizer: Localizer, state: LocalizerState, pair, outcome, reward, 
         done=done,
         probs_btlt=localizer.posterior(state, "btlt"),
         probs_trivial=localizer.posterior(state, "trivial_bayes"),
+        probs_generative=localizer.posterior(state, "generative"),
         mse_best=localizer.best_task(state, "mse"),
         novel=localizer.is_novel(state),
     )
@@ -223,6 +229,7 @@ def run_localization(
     min_samples: int = 1,
     confidence: float = 0.95,
     novelty_min_samples: int = 7,
+    statistic: str = "sample_mean",
     reward_key: str | None = None,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
@@ -239,14 +246,14 @@ def run_localization(
         Sizes.
     policy : {"random", "task_switching"}
         How the agent acts while localizing.
-    methods : sequence of {"btlt", "trivial_bayes", "mse"}
+    methods : sequence of {"btlt", "trivial_bayes", "generative", "mse"}
         Which results to keep in the dataset (all are computed: they share
         one pass).
     key : jax.random key
         Required. Seed ``j`` uses ``jax.random.split(key, num_seeds)[j]``.
     epsilon : float
         Exploration rate of task switching.
-    target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
+    target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
         Localizer settings (:func:`make_localizer`).
     reward_key : {"pair", "transition"}, optional
         What the statistics are conditioned on (:mod:`btlt_ppl.keys`); it must
@@ -257,8 +264,10 @@ def run_localization(
     Returns
     -------
     xarray.Dataset
-        Dims ``seed``, ``step``, ``task``: ``btlt`` and ``trivial_bayes``
-        (P(T_i) after each step), ``mse_best`` (MSE's argmin), ``reward``,
+        Dims ``seed``, ``step``, ``task``: ``btlt``, ``trivial_bayes`` and
+        ``generative`` (P(T_i) after each step; ``generative`` is the exact
+        posterior of the generative task-identity model,
+        :func:`~btlt_ppl.localize.generative_log_likelihood`), ``mse_best`` (MSE's argmin), ``reward``,
         ``pair`` (:math:`sA + a`), ``outcome`` (the realised outcome :math:`k`),
         ``done`` (an absorbing goal was entered), ``novel`` (the BTLT novelty
         flag), with the settings in ``attrs`` (``target_index`` is -1 for a
@@ -291,7 +300,7 @@ def run_localization(
         )
     params, target_index = _target_params(library, world, target)
     localizer = make_localizer(
-        library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples
+        library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
     )
     keys = jax.random.split(key, int(num_seeds))
     rec = _batched_scan(
@@ -318,6 +327,8 @@ def run_localization(
         data["btlt"] = (dims2 + ("task",), rec.probs_btlt)
     if "trivial_bayes" in methods:
         data["trivial_bayes"] = (dims2 + ("task",), rec.probs_trivial)
+    if "generative" in methods:
+        data["generative"] = (dims2 + ("task",), rec.probs_generative)
     if "mse" in methods:
         data["mse_best"] = (dims2, rec.mse_best)
     coords = {
@@ -334,6 +345,7 @@ def run_localization(
         "min_samples": int(min_samples),
         "confidence": float(confidence),
         "novelty_min_samples": int(novelty_min_samples),
+        "statistic": statistic,
         "reward_key": reward_key,
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -1,38 +1,38 @@
-r"""The task-identity posterior of SPEC section 3 as NumPyro programs.
+r"""The generative task-identity model of SPEC section 6 as NumPyro programs.
 
-**Marginal model** (:func:`task_identity_model`): the task index is the only
-latent and the target's per-pair means are observed with BTLT's likelihood,
+What the task posterior claims to be the posterior of, at the level of rewards:
 
 .. math::
 
     T \sim \mathrm{Categorical}(\pi), \qquad
-    \theta_{k,p} \mid T = i \sim t_{2\alpha_{ip}}\!\left(\theta_{ip},\
-    \sqrt{\beta_{ip} / (\alpha_{ip} n_p)}\right), \quad n_p \ge m .
+    \lambda_k \mid T \sim \mathrm{Gamma}(\alpha_{Tk}, \beta_{Tk}), \qquad
+    M_k \mid \lambda_k, T \sim \mathcal N\!\left(\theta_{Tk}, \frac{1}{\tau_{Tk}\lambda_k}\right), \qquad
+    r_j \mid M, \lambda \sim \mathcal N\!\left(M_{k_j}, \frac1{\lambda_{k_j}}\right),
 
-Its exact posterior, by enumerating the :math:`n` values of :math:`T`, is
-:func:`btlt_ppl.localize.task_posterior` of
-:func:`btlt_ppl.localize.btlt_log_likelihood`.
+for every key :math:`k` (a pair, or a transition under transition keys) with
+task :math:`T`'s library posterior :math:`\mathrm{NG}(\theta_{Tk}, \tau_{Tk},
+\alpha_{Tk}, \beta_{Tk})`, and every reward :math:`r_j` observed at key
+:math:`k_j`. Two programs of the same law:
 
-**Joint model** (:func:`task_identity_joint_model`): latent per-pair target
-means :math:`\mu_p` between the task and an observed per-pair sample mean
-:math:`\bar r_p` with known noise :math:`\sigma_p`,
+- :func:`task_identity_model` keeps :math:`(T, M, \lambda)` latent: the
+  program for MCMC over all of them (``DiscreteHMCGibbs``, or NUTS with
+  :math:`T` enumerated) and for prior-predictive simulation.
+- :func:`task_identity_marginal_model` integrates :math:`(M, \lambda)` out by
+  the chain rule: reward :math:`j` follows the Student-t predictive of task
+  :math:`T`'s posterior after the earlier rewards at its key (SPEC section 2).
+  :math:`T` is its only latent, an enumerated site, so NumPyro's enumeration
+  (``funsor``) gives :math:`\log p(r)` and :math:`P(T \mid r)` exactly.
 
-.. math::
-
-    \mu_p \mid T = i \sim \mathcal N\!\left(\theta_{ip},\ \frac{\beta_{ip}}{\alpha_{ip} n_p}\right),
-    \qquad \bar r_p \mid \mu_p \sim \mathcal N(\mu_p, \sigma_p^2),
-
-a normal stand-in for the Student-t of the marginal model, chosen because the
-mean can then be integrated out exactly:
-:math:`\bar r_p \mid T = i \sim \mathcal N(\theta_{ip}, \beta_{ip}/(\alpha_{ip} n_p) + \sigma_p^2)`
-(:func:`joint_log_likelihood`). For NUTS the task is enumerated by hand in
-:func:`task_identity_joint_enumerated_model`; ``funsor``, which NumPyro's own
-enumeration needs, is not a dependency.
+Both are checked against the closed form
+:func:`btlt_ppl.localize.generative_log_likelihood`, which sums normal-gamma
+normalising-constant ratios per key: a different computation of the same
+number (``validation/task_identity.py``, ``tests/test_task_identity.py``).
 
 References
 ----------
-J. Carroll and K. Seppi, "A Bayesian Technique for Task Localization in
-Multiple Goal Markov Decision Processes", ICMLA 2004, section 4.
+M. H. DeGroot, *Optimal Statistical Decisions*, McGraw-Hill, 1970, section 9.6.
+F. Obermeyer et al., "Tensor variable elimination for plated factor graphs",
+ICML 2019 (the enumeration behind ``numpyro.contrib.funsor``).
 """
 
 from __future__ import annotations
@@ -43,17 +43,16 @@ import jax
 import jax.numpy as jnp
 import numpyro
 import numpyro.distributions as dist
-from jax.scipy.special import logsumexp
+from numpyro.contrib.funsor import config_enumerate
 from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
 from btlt_ppl.normal_gamma import NormalGamma
 
 __all__ = [
     "KERNELS",
-    "joint_log_likelihood",
+    "prefix_stats",
     "sample_task_identity",
-    "task_identity_joint_enumerated_model",
-    "task_identity_joint_model",
+    "task_identity_marginal_model",
     "task_identity_model",
 ]
 
@@ -63,125 +62,119 @@ def _logits(library: NormalGamma, log_prior):
     return jnp.zeros(num_tasks) if log_prior is None else jnp.asarray(log_prior)
 
 
-def task_identity_model(
-    library: NormalGamma, count, log_prior=None, target_mean=None, min_samples=1
-) -> None:
-    r"""Categorical task index with the BTLT likelihood of the target's per-pair means.
+def task_identity_model(library: NormalGamma, key_index, log_prior=None, reward=None) -> None:
+    r"""The task, every key's :math:`(M, \lambda)` and the rewards (module docstring).
 
-    Sites: ``task`` (:math:`T`) and ``target_mean`` (:math:`\theta_{k,p}`,
-    observed when given) in the plate ``pair``; pairs with fewer than
-    ``min_samples`` samples are masked out, as in
-    :func:`btlt_ppl.localize.btlt_log_likelihood`.
+    Sites: ``task`` (:math:`T`; ``DiscreteHMCGibbs`` samples it, and NUTS sums
+    it out once it is marked for enumeration, :data:`KERNELS`); ``precision``
+    (:math:`\lambda_k`) and ``mean`` (:math:`M_k`) in the plate ``key``;
+    ``reward`` in the plate ``rewards``, observed when given.
 
     Parameters
     ----------
     library : NormalGamma
-        ``[n_tasks, P]`` library posteriors.
-    count : array
-        ``[P]`` target sample counts :math:`n_p`.
+        ``[n_tasks, K]`` library posteriors over ``K`` flat keys.
+    key_index : int array
+        ``[R]`` the key of each reward.
     log_prior : array, optional
         ``[n_tasks]`` logits of :math:`P(T)`; uniform by default.
-    target_mean : array, optional
-        ``[P]`` observed :math:`E[M_k]`.
-    min_samples : int
-        :math:`m`.
+    reward : array, optional
+        ``[R]`` observed rewards.
     """
+    num_keys = jnp.shape(library.theta)[1]
     task = numpyro.sample("task", dist.Categorical(logits=_logits(library, log_prior)))
-    theta, _, alpha, beta = (x[task] for x in library)
-    used = count >= min_samples
-    n = jnp.where(used, count, 1)
-    with numpyro.plate("pair", jnp.shape(count)[0]):
+    # [task, arange(K)] keeps an enumerated task's dimension left of the key plate.
+    theta, tau, alpha, beta = (x[task, jnp.arange(num_keys)] for x in library)
+    with numpyro.plate("key", num_keys):
+        precision = numpyro.sample("precision", dist.Gamma(alpha, beta))
+        mean = numpyro.sample("mean", dist.Normal(theta, jax.lax.rsqrt(tau * precision)))
+    with numpyro.plate("rewards", jnp.shape(key_index)[0]):
         numpyro.sample(
-            "target_mean",
-            dist.StudentT(2 * alpha, theta, jnp.sqrt(beta / (alpha * n))).mask(used),
-            obs=target_mean,
+            "reward",
+            dist.Normal(mean[..., key_index], jax.lax.rsqrt(precision[..., key_index])),
+            obs=reward,
         )
 
 
-def _mean_scale(library: NormalGamma, count):
-    return jnp.sqrt(library.beta / (library.alpha * count))
+def prefix_stats(key_index, reward, num_keys: int):
+    r"""Statistics :math:`(n, \bar r, m_2)` of the rewards *before* each one at its key, ``[R]`` each.
+
+    Welford's recursion over the sequence in a :func:`jax.lax.scan`; reward
+    :math:`j` at key :math:`k_j` gets the statistics of :math:`\{r_i : i < j,
+    k_i = k_j\}`.
+    """
+    dtype = jnp.result_type(float, reward)
+
+    def step(carry, xs):
+        count, mean, m2 = carry
+        k, r = xs
+        n, m, s = count[k], mean[k], m2[k]
+        new_n = n + 1
+        delta = r - m
+        new_m = m + delta / new_n
+        carry = (count.at[k].set(new_n), mean.at[k].set(new_m), m2.at[k].set(s + delta * (r - new_m)))
+        return carry, (n, m, s)
+
+    zeros = jnp.zeros(num_keys, dtype)
+    _, out = jax.lax.scan(step, (zeros, zeros, zeros), (jnp.asarray(key_index), jnp.asarray(reward, dtype)))
+    return out
 
 
-def task_identity_joint_model(
-    library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None
-) -> None:
-    r"""Task, latent per-pair means and observed sample means (module docstring).
+def task_identity_marginal_model(library: NormalGamma, key_index, log_prior=None, reward=None) -> None:
+    r"""The same law with :math:`(M, \lambda)` integrated out: rewards by the chain rule of predictives.
 
-    Sites: ``task``; ``mu`` (:math:`\mu_p`) and ``sample_mean``
-    (:math:`\bar r_p`, observed when given) in the plate ``pair``. Every pair
-    must have :math:`n_p \ge 1`; give only the visited pairs.
+    .. math::
+
+        r_j \mid T, r_{<j} \sim t_{2\alpha'}\!\left(\theta',\
+        \sqrt{\beta'(\tau' + 1)/(\alpha'\tau')}\right),
+
+    with :math:`(\theta', \tau', \alpha', \beta')` task :math:`T`'s posterior
+    at key :math:`k_j` after the earlier rewards there (:func:`prefix_stats`,
+    DeGroot's update written out here). Its only latent is ``task``; under
+    ``numpyro.contrib.funsor.enum(config_enumerate(model))`` it is summed out
+    exactly. ``reward`` is observed and required, since the predictive of each
+    reward depends on the earlier ones.
 
     Parameters
     ----------
-    library : NormalGamma
-        ``[n_tasks, P]`` library posteriors.
-    count : array
-        ``[P]`` counts :math:`n_p \ge 1`.
-    obs_scale : array
-        ``[P]`` (or scalar) known noise :math:`\sigma_p` of the sample means.
-    log_prior : array, optional
-        ``[n_tasks]`` logits of :math:`P(T)`.
-    sample_mean : array, optional
-        ``[P]`` observed :math:`\bar r_p`.
+    library, key_index, log_prior
+        As for :func:`task_identity_model`.
+    reward : array
+        ``[R]`` observed rewards.
+
+    Raises
+    ------
+    ValueError
+        When ``reward`` is not given.
     """
+    if reward is None:
+        raise ValueError("task_identity_marginal_model needs the observed reward (it conditions on earlier ones)")
+    num_keys = jnp.shape(library.theta)[1]
+    n, rbar, m2 = prefix_stats(key_index, reward, num_keys)
     task = numpyro.sample("task", dist.Categorical(logits=_logits(library, log_prior)))
-    scale = _mean_scale(library, count)[task]
-    with numpyro.plate("pair", jnp.shape(count)[0]):
-        mu = numpyro.sample("mu", dist.Normal(library.theta[task], scale))
-        numpyro.sample("sample_mean", dist.Normal(mu, obs_scale), obs=sample_mean)
+    theta, tau, alpha, beta = (x[task, key_index] for x in library)
+    tau_post = tau + n
+    theta_post = (tau * theta + n * rbar) / tau_post
+    alpha_post = alpha + n / 2
+    beta_post = beta + m2 / 2 + tau * n * (rbar - theta) ** 2 / (2 * tau_post)
+    scale = jnp.sqrt(beta_post * (tau_post + 1) / (alpha_post * tau_post))
+    with numpyro.plate("rewards", jnp.shape(key_index)[0]):
+        numpyro.sample("reward", dist.StudentT(2 * alpha_post, theta_post, scale), obs=reward)
 
 
-def task_identity_joint_enumerated_model(
-    library: NormalGamma, count, obs_scale, log_prior=None, sample_mean=None
-) -> None:
-    r""":func:`task_identity_joint_model` with the task summed out by hand, for NUTS.
-
-    .. math::
-
-        p(\mu, \bar r) = \sum_i \pi_i \prod_p \mathcal N(\mu_p; \theta_{ip}, s_{ip}^2)\,
-        \mathcal N(\bar r_p; \mu_p, \sigma_p^2),
-
-    with ``mu`` on an improper flat base measure and the log-sum-exp over
-    tasks added by ``numpyro.factor``. The deterministic ``task_probs`` is
-    :math:`P(T \mid \mu)`; its posterior mean is the Rao-Blackwellised estimate
-    of :math:`P(T \mid \bar r)`.
-    """
-    log_pi = jax.nn.log_softmax(_logits(library, log_prior))
-    with numpyro.plate("pair", jnp.shape(count)[0]):
-        mu = numpyro.sample("mu", dist.ImproperUniform(dist.constraints.real, (), ()))
-        numpyro.sample("sample_mean", dist.Normal(mu, obs_scale), obs=sample_mean)
-    log_joint = log_pi + jnp.sum(
-        dist.Normal(library.theta, _mean_scale(library, count)).log_prob(mu), axis=-1
-    )
-    numpyro.factor("task_marginal", logsumexp(log_joint))
-    numpyro.deterministic("task_probs", jax.nn.softmax(log_joint))
-
-
-def joint_log_likelihood(library: NormalGamma, count, obs_scale, sample_mean):
-    r"""Exact :math:`\log p(\bar r \mid T = i)` of the joint model, ``[n_tasks]``.
-
-    .. math::
-
-        \log p(\bar r \mid T = i) = \sum_p \log\mathcal N\!\left(\bar r_p;\
-        \theta_{ip},\ \frac{\beta_{ip}}{\alpha_{ip} n_p} + \sigma_p^2\right).
-    """
-    variance = _mean_scale(library, count) ** 2 + jnp.asarray(obs_scale) ** 2
-    return jnp.sum(dist.Normal(library.theta, jnp.sqrt(variance)).log_prob(sample_mean), axis=-1)
-
-
-#: Sampler name -> (kernel builder, chain method, divergence field). ``DiscreteHMCGibbs``
-#: updates ``task`` by Metropolis-within-Gibbs and any continuous site by NUTS
-#: (it also runs a model whose only latent is discrete, as NumPyro 0.22
-#: allows); its Gibbs step takes one key, so its chains are mapped with
-#: ``jax.vmap`` rather than NumPyro's ``"vectorized"``. ``nuts`` needs a model
-#: without discrete sites.
+#: Sampler name -> (kernel builder, chain method, divergence field).
+#: ``discrete_hmc_gibbs`` updates ``task`` by Gibbs (enumerating its
+#: conditional, ``modified=False``) and ``(M, lambda)`` by NUTS; its Gibbs step
+#: takes one key, so its chains are mapped with ``jax.vmap``. ``nuts`` marks
+#: ``task`` for parallel enumeration, sums it out with ``funsor`` and samples
+#: ``(M, lambda)``.
 KERNELS = {
     "discrete_hmc_gibbs": (
         lambda model: DiscreteHMCGibbs(NUTS(model)),
         jax.vmap,
         "hmc_state.diverging",
     ),
-    "nuts": (NUTS, "vectorized", "diverging"),
+    "nuts": (lambda model: NUTS(config_enumerate(model)), "vectorized", "diverging"),
 }
 
 

@@ -43,7 +43,6 @@ NUM_STEPS = 400 if SMALL else 3000  # world steps of random exploration
 NUM_SEEDS = 6 if SMALL else 20  # independent agents
 SLIPS = (0.0, 0.05)  # world randomness: 0 (normal rewards) and 5 % (mixtures)
 TARGET = 0  # the library task the agent is dropped into
-PRIOR_TAU = 0.01  # pseudo-count of the target's prior (see the end of the notebook)
 
 # %%
 import jax
@@ -128,15 +127,12 @@ plt.show()
 # ## Localizing
 #
 # Each agent explores at random in task `TARGET`; after every world step we
-# record every method's belief. Thin lines are individual agents. The target's
-# prior is weak (`PRIOR_TAU` pseudo-observations at the library average), so
-# that a few rewards already speak for themselves.
+# record every method's belief. Thin lines are individual agents. BTLT scores
+# the sample mean $\bar r_k$ of every visited pair (the default).
 
 # %%
 runs = {
-    slip: run_localization(
-        lib, None, TARGET, NUM_STEPS, NUM_SEEDS, key=jax.random.key(1), prior_tau=PRIOR_TAU
-    )
+    slip: run_localization(lib, None, TARGET, NUM_STEPS, NUM_SEEDS, key=jax.random.key(1))
     for slip, lib in libraries.items()
 }
 
@@ -186,32 +182,54 @@ for slip, ds in runs.items():
 # MSE has no probabilities, only an answer; it gets there too, but cannot say how
 # sure it is, nor that a task is not in the library at all (notebook 3).
 #
-# ## The target's prior matters
+# ## Which number BTLT scores
 #
-# BTLT scores the target's posterior mean $E[M_k] = \theta_k$, which with $n_k$
-# rewards and a prior of $\tau_0$ pseudo-observations at the library average
-# $\theta_0$ is $(\tau_0\theta_0 + n_k\bar r_k)/(\tau_0 + n_k)$. A goal pair is
-# typically visited once or twice; a strong prior then pulls the one telling
-# reward back to the average and BTLT cannot tell the tasks apart. The run
-# below repeats the slip experiment with stronger priors, including the
-# library's moment-matched pseudo-count (`prior_tau="moment"`, the default of
-# `run_localization`).
+# The Student-t of BTLT is the law of the *sample mean* $\bar r_k$ of $n_k$
+# rewards given task $i$: $t_{2\alpha_i}(\theta_i, \sqrt{\beta_i/(\alpha_i n_k)})$.
+# Read literally, the paper scores the target's *posterior mean*
+# $\theta_k = (\tau_0\theta_0 + n_k\bar r_k)/(\tau_0 + n_k)$ instead, under a
+# prior of $\tau_0$ pseudo-observations at the library average $\theta_0$. That
+# number is pulled toward $\theta_0$, and the pull is not in the Student-t. One
+# reward shows what goes wrong: the target steps into task 1's goal cell and
+# gets 0. Every other task predicts exactly 0 there, so the 0 is evidence
+# *against* task 1.
+
+# %%
+from btlt_ppl.rollout import make_localizer
+
+post = libraries[SLIPS[-1]].posterior
+theta = post.theta.reshape(NUM_TASKS, -1)
+others = np.delete(theta, 1, axis=0)
+# The move into task 1's goal: only task 1 pays there, every other task exactly 0.
+goal_move = int(np.argmax(np.where(np.abs(others).max(axis=0) < 1e-3, theta[1], -np.inf)))
+for statistic in ("sample_mean", "posterior_mean"):
+    localizer = make_localizer(libraries[SLIPS[-1]], statistic=statistic)
+    state = localizer.update(localizer.init(), goal_move, 0.0)
+    print(f"{statistic:>15}: P(task 1 | one reward of 0) = {float(localizer.posterior(state)[1]):.3g}")
+
+# %% [markdown]
+# Scoring the sample mean, the 0 rules task 1 out; scoring the shrunk posterior
+# mean, the pulled value is impossible under the tasks that predict exactly 0,
+# and task 1 "wins". The sample mean does not depend on the target's prior at
+# all; the literal reading does, as the run below shows. The validation suites
+# measure both side by side (`statistic="posterior_mean"` keeps the paper's
+# reading available).
 
 # %%
 library = libraries[SLIPS[-1]]
-print(f"{'prior_tau':>10} {'final P(true)':>14} {'right at end':>12}")
-for prior_tau in (PRIOR_TAU, 1.0, "moment"):
+print(f"{'statistic':>15} {'prior_tau':>10} {'final P(true)':>14} {'right at end':>12}")
+for statistic, prior_tau in (("sample_mean", "moment"), ("posterior_mean", 0.01), ("posterior_mean", "moment")):
     ds = run_localization(
-        library, None, TARGET, NUM_STEPS, NUM_SEEDS, key=jax.random.key(1), prior_tau=prior_tau
+        library, None, TARGET, NUM_STEPS, NUM_SEEDS, key=jax.random.key(1),
+        prior_tau=prior_tau, statistic=statistic,
     )
     final = ds.btlt.isel(step=-1)
     right = (final.argmax("task") == TARGET).mean().item()
-    print(f"{prior_tau!s:>10} {final.isel(task=TARGET).mean().item():14.2f} {right:12.0%}")
+    print(f"{statistic:>15} {prior_tau!s:>10} {final.isel(task=TARGET).mean().item():14.2f} {right:12.0%}")
 
 # %% [markdown]
-# The stronger the prior, the slower BTLT localizes at these visit counts: the
-# prior is a modelling choice with a price, and the validation suites sweep it.
-# At these small sizes the numbers are noisy, and BTLT does not win every run:
-# a pair seen once or twice near a goal is far from its CLT limit. The slip
-# validation suite (`validation/slip.py`) measures the claim at full size, over
-# many seeds and slips.
+# At these small sizes the numbers are noisy, and BTLT does not win every run
+# under slip: with pair keys, a pair seen once next to a wall or a goal is far
+# from its CLT limit. The slip validation suite (`validation/slip.py`) measures
+# the claim at full size, over many seeds and slips, and shows that keying the
+# statistics by the observed transition removes the mixtures.

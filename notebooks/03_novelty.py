@@ -14,15 +14,22 @@
 # Probabilities over library tasks always sum to one, so BTLT will happily
 # name *some* library task even when the agent is in a task it has never met.
 # The paper's answer (*adaptability*) is a test: let $g$ be the most probable
-# library task; for every pair with at least `min_samples` rewards,
+# library task; for every pair with at least `min_samples` rewards, compare the
+# target's sample mean $\bar r_k$ with task $g$'s mean, against the variance of
+# their difference,
 #
 # $$
-# z = \frac{E[M_k] - E[M_g]}{\sqrt{\mathrm{Var}[M_k] + \mathrm{Var}[M_g]}},
-# \qquad \mathrm{Var}[M] = \frac{\beta}{\tau(\alpha - 1)},
+# z = \frac{\bar r_k - E[M_g]}{\sqrt{E[S_k^2]/n_k + \mathrm{Var}[M_g]}},
+# \qquad E[S^2] = \frac{\beta}{\alpha - 1}, \quad \mathrm{Var}[M] = \frac{\beta}{\tau(\alpha - 1)},
 # $$
 #
-# and declare the task **novel** when some $|z| > \Phi^{-1}((1 + c)/2)$ for a
-# confidence $c$. The paper uses $c = 0.95$ and ignores pairs with 6 or fewer
+# where $E[S_k^2]$ is the target's reward variance estimated from its own
+# rewards under its prior, and declare the task **novel** when some
+# $|z| > \Phi^{-1}((1 + c)/2)$ for a confidence $c$. (The paper writes the
+# target's posterior mean $E[M_k]$ and $\mathrm{Var}[M_k]$ in place of $\bar r_k$
+# and $E[S_k^2]/n_k$; under a strong target prior that version rejects even data
+# that match task $g$ exactly, because $E[M_k]$ stays near the prior mean while
+# its variance shrinks. `statistic="posterior_mean"` keeps it available.) The paper uses $c = 0.95$ and ignores pairs with 6 or fewer
 # samples (`min_samples = 7`), and reports that results were very sensitive to
 # both. This notebook shows why.
 
@@ -42,7 +49,6 @@ SAMPLES_PER_PAIR = 1000 if SMALL else 10_000
 NUM_STEPS = 1000 if SMALL else 5000
 NUM_SEEDS = 8 if SMALL else 50
 SLIP = 0.05
-PRIOR_TAU = 0.01  # a weak target prior, as in notebook 2
 CONFIDENCES = (0.95, 0.99, 0.999)
 MIN_SAMPLES = (1, 7)
 
@@ -76,7 +82,6 @@ def localize(target, confidence=0.95, novelty_min_samples=7):
         NUM_STEPS,
         NUM_SEEDS,
         key=jax.random.key(2),
-        prior_tau=PRIOR_TAU,
         confidence=confidence,
         novelty_min_samples=novelty_min_samples,
     )

@@ -32,6 +32,7 @@ FIGURES = (
     "fig_novelty",
     "fig_two_goal",
     "fig_transition_keys",
+    "fig_statistic",
     "fig_dendrogram",
     "fig_transfer",
 )

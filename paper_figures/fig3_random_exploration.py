@@ -68,7 +68,8 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
             for r, t in enumerate(sg_runs.run_target.values)
         ]
     )
-    before = np.arange(1, size["num_steps"] + 1) < sg["localization_step"][1][:, None]
+    # Entries on steps 1..L, L the localization step: the entry that localizes counts.
+    before = np.arange(1, size["num_steps"] + 1) <= sg["localization_step"][1][:, None]
     data["sg_p_true_quartiles"] = sg["p_true_quartiles"]
     data["sg_localization_step"] = (("sg_run",), sg["localization_step"][1])
     data["sg_goal_entries"] = (("sg_run",), np.sum(entries & before, axis=1))
@@ -117,8 +118,8 @@ def claims(ds) -> list[Claim]:
             "fig3_single_goal_few_visits",
             "In the case with the single goal locations, BTLT was able to localize after sampling "
             "from the goal state a few times.",
-            f"single-goal suite: localized in {fmt(sg_frac)} of runs; goal entries before "
-            f"localization {spread(sg_entries) if sg_entries.size else 'n/a (none localized)'}.",
+            f"single-goal suite: localized in {fmt(sg_frac)} of runs; entries into the true goal up to "
+            f"and including the localization step {spread(sg_entries) if sg_entries.size else 'n/a (none localized)'}.",
             verdict(sg_frac >= 0.9 and sg_median <= FEW_VISITS, sg_frac >= 0.5),
             ""
             if sg_frac >= 0.9 and sg_median <= FEW_VISITS

@@ -105,8 +105,18 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
 def claims(ds) -> list[Claim]:
     """The paper's Fig. 5 claim, measured on ``ds``."""
     steps = int(ds.window_end.values[-1])
+    first_window = int(ds.window_end.values[0])
     reach = {a: ds.reach_step.sel(agent=a).values for a in AGENTS}
     ratio = np.median(reach["q_learning"]) / np.median(reach["btlt_task_switching"])
+    # Reach steps are window ends: a BTLT median at the first window end only
+    # says "within the first window", so the ratio is then a lower bound.
+    bounded = np.median(reach["btlt_task_switching"]) <= first_window
+    ratio_text = (
+        f"at least {fmt(ratio)}: BTLT's median is the first window's end, so it reached the level "
+        f"within {first_window:,} steps"
+        if bounded
+        else fmt(ratio)
+    )
     return [
         Claim(
             "fig5_localization_immediate",
@@ -114,7 +124,7 @@ def claims(ds) -> list[Claim]:
             "localization took place long before learning from scratch could have re-learned the problem.",
             f"steps to a window-mean reward ≥ {fmt(ds.level)} ({LEVEL_FRACTION:g} of Q-learning's final level): "
             f"BTLT task switching {spread(reach['btlt_task_switching'], steps)}, Q-learning "
-            f"{spread(reach['q_learning'], steps)} (ratio of medians {fmt(ratio)}); BTLT localization step "
+            f"{spread(reach['q_learning'], steps)} (ratio of medians {ratio_text}); BTLT localization step "
             f"{spread(ds.localization_step.values, steps)}.",
             verdict(ratio >= IMMEDIATE_RATIO, ratio > 1),
             "" if ratio >= IMMEDIATE_RATIO else f"BTLT is only {fmt(ratio)} times sooner (immediate: ≥ {IMMEDIATE_RATIO})",

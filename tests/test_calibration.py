@@ -1,4 +1,4 @@
-"""Calibration suite: BTLT is calibrated under its own model; the controls are caught."""
+"""Calibration suite: the exact posterior is calibrated on its own model; the controls are caught."""
 
 import matplotlib.figure
 import numpy as np
@@ -13,11 +13,20 @@ def result():
     return calibration.run("tiny", seed=0, progress=False)
 
 
-def test_synthetic_btlt_is_calibrated_and_controls_are_flagged(result):
+def test_exact_posterior_is_calibrated_on_generative_data_and_controls_are_flagged(result):
     assert failed_checks(result) == []
-    assert bool(result.within_bound.sel(predictor="btlt_synthetic").all())
-    assert not bool(result.within_bound.sel(predictor="btlt_synthetic_overconfident").all())
-    assert not bool(result.within_bound.sel(predictor="trivial_bayes").all())
+    generative = result.sel(data="generative")
+    assert bool(generative.within_bound.sel(predictor="generative").all())
+    assert not bool(generative.within_bound.sel(predictor="generative_overconfident").all())
+    assert not bool(result.within_bound.sel(data="grid_world", predictor="trivial_bayes").all())
+
+
+def test_kl_to_the_exact_posterior_is_zero_for_itself_and_positive_for_the_others(result):
+    kl = result.kl_to_exact
+    np.testing.assert_allclose(kl.sel(predictor="generative"), 0.0, atol=1e-12)
+    assert bool((kl.sel(predictor="generative_overconfident") > 0.01).all())
+    # KL is non-negative up to rounding for every predictor, data and budget.
+    assert float(kl.min()) > -1e-9
 
 
 def test_reliability_bins_count_every_probability(result):
@@ -25,9 +34,7 @@ def test_reliability_bins_count_every_probability(result):
     num_episodes = 14 * sizes["num_seeds"]
     assert int(result.num_episodes) == num_episodes
     # Every (episode, budget, task) probability falls in exactly one bin.
-    np.testing.assert_array_equal(
-        result.bin_count.sum("bin").values, num_episodes * len(sizes["budgets"]) * 14
-    )
+    np.testing.assert_array_equal(result.bin_count.sum("bin").values, num_episodes * len(sizes["budgets"]) * 14)
     ok = np.isfinite(result.bin_frequency.values)
     assert np.all(result.bin_low.values[ok] <= result.bin_frequency.values[ok])
     assert np.all(result.bin_frequency.values[ok] <= result.bin_high.values[ok])
@@ -48,7 +55,7 @@ def test_plots_draw_from_a_saved_result(result, tmp_path):
     assert set(figures) == {"calibration_reliability", "calibration_by_budget"}
     assert all(isinstance(f, matplotlib.figure.Figure) for f in figures.values())
     text = calibration.describe(loaded)
-    assert "btlt" in text and "MSE gives no probability" in text
+    assert "btlt" in text and "MSE gives no probability" in text and "KL" in text
 
 
 @pytest.mark.parametrize(
@@ -58,7 +65,7 @@ def test_plots_draw_from_a_saved_result(result, tmp_path):
         ({"budgets": (100, 50)}, "budgets"),
         ({"num_seeds": 0}, "num_seeds"),
         ({"slip": 1.5}, "slip"),
-        ({"num_chains": 2}, "num_chains"),
+        ({"batch_size": 2}, "batch_size"),
     ],
 )
 def test_run_rejects_bad_input(kwargs, name):

@@ -1,24 +1,30 @@
-"""Issue 4's experiment on the paper's four-corner suite (14 tasks, random exploration).
+"""The paper's four-corner experiment (14 tasks, random exploration, pair keys, target task 3).
 
-Measured once at larger sizes (64 seeds x 20,000 steps, thorough libraries of
-10,000 samples per pair, pair-keyed statistics, target task 3), the lead saw:
+Measured once at larger sizes (64 seeds = keys 2 and 3 x 32, 20,000 steps,
+thorough libraries of 10,000 samples per pair), with default BTLT scoring each
+pair's sample mean:
 
 - slip 0.01: BTLT P(true) >= 0.95 for good in 3 % of seeds by step 2,000,
-  41 % by 5,000, 88 % by 10,000 and 100 % by 20,000;
-- MSE's argmin is right in 80 % of seeds by step 2,000 and 100 % by 5,000, so
-  it settles *before* BTLT is confident: the paper's "fewer samples than MSE"
-  does not reproduce with pair keys at slip 0.01 (near-goal slip pairs seen
-  once are far from their CLT limit; see validation/slip.py and the
-  transition keys of issue 10);
-- Trivial Bayes: right in 100 % of seeds at slip 0 by 10,000 steps, but only
-  39-45 % at slip 0.01 even after 20,000 steps;
-- the paper's novelty test flags the library target in 6 % (64 seeds), 9 % and
-  22 % (32 seeds each, other keys) of seeds by 5,000 steps, 14 of 128 = 11 %
-  pooled, but in about half by 10,000 and in all by 20,000 (repeated per-pair
-  tests: validation/thresholds.py).
+  27 % by 5,000, 48 % by 10,000, 55 % by 12,000 and 89 % by 20,000 (median
+  10,800 steps); slip 0: 89 % by 5,000 and 100 % by 10,000. Under slip a pair
+  seen a few times next to a wall or a goal is far from its CLT limit, and the
+  small differences between the tasks' learned mixture variances then add
+  noise to the evidence (the transition keys of validation/slip.py remove the
+  mixtures);
+- MSE's argmin is right for good from a median of 1,431-1,590 steps, so it
+  settles *before* BTLT is confident: the paper's "fewer samples than MSE"
+  does not reproduce with pair keys at slip 0.01;
+- Trivial Bayes: right at the end in 100 % of seeds at slip 0, but only 44 %
+  at slip 0.01 (12,000 steps), with 5 times as many swings;
+- the novelty test (the sample mean against the task's mean, with the
+  target's own variance estimate) flags the library target in none of 64
+  seeds by 5,000 steps, 3 % by 12,000 and 28 % by 20,000 (repeated per-pair
+  tests: validation/thresholds.py); the held-out target is flagged by 12,000
+  steps in 20 % (pairs with fewer than 7 samples are not tested, and a goal
+  pair rarely reaches 7 in 12,000 random steps).
 
-Here 32 seeds; each bound is the measured rate moved by 2.5 (novelty: 3)
-binomial standard deviations of a 32-seed estimate (sd <= 0.088), toward
+Here 32 seeds (key 11); each bound is the measured rate moved by 2.5 (novelty:
+3) binomial standard deviations of a 32-seed estimate (sd <= 0.088), toward
 failing only a real regression.
 """
 
@@ -60,12 +66,12 @@ def _right_for_good(best, target):
     return np.where(tail.any(-1), ok.shape[-1] - tail.sum(-1) + 1, np.inf)
 
 
-def test_btlt_becomes_confident_in_the_true_task_for_good_in_most_seeds(episodes):
+def test_btlt_becomes_confident_in_the_true_task_for_good(episodes):
     settle = _confident_for_good(episodes[0.01].btlt.values[..., TARGET])
-    # Measured: 88 % by 10,000 steps, 100 % by 20,000.
-    assert np.mean(settle <= NUM_STEPS) >= 0.88 - _binomial_margin(0.88)
+    # Measured: 55 % by 12,000 steps at slip 0.01, 100 % at slip 0.
+    assert np.mean(settle <= NUM_STEPS) >= 0.55 - _binomial_margin(0.55)
     settle0 = _confident_for_good(episodes[0.0].btlt.values[..., TARGET])
-    assert np.mean(settle0 <= NUM_STEPS) >= 0.95 - _binomial_margin(0.95)
+    assert np.mean(settle0 <= NUM_STEPS) >= 1.0 - _binomial_margin(1.0)
 
 
 def test_mse_settles_before_btlt_is_confident_with_pair_keys_at_slip_one_percent(episodes):
@@ -84,8 +90,9 @@ def test_trivial_bayes_settles_at_slip_zero_and_is_erratic_under_slip(episodes):
         best = ds.trivial_bayes.values.argmax(-1)
         return np.mean(np.sum(best[:, 1:] != best[:, :-1], axis=1))
 
-    assert final_right(episodes[0.0]) >= 0.95 - _binomial_margin(0.95)
-    assert final_right(episodes[0.01]) <= 0.45 + _binomial_margin(0.45)
+    # Measured: 100 % at slip 0, 44 % at slip 0.01.
+    assert final_right(episodes[0.0]) >= 1.0 - _binomial_margin(1.0)
+    assert final_right(episodes[0.01]) <= 0.44 + _binomial_margin(0.44)
     assert swings(episodes[0.01]) > 2 * swings(episodes[0.0])
 
 
@@ -96,16 +103,22 @@ def test_novel_target_is_flagged_and_library_target_rarely_early(episodes):
     flagged_novel = novel.novel.values.any(-1).mean()
     early_false = episodes[0.01].novel.values[:, :5000].any(-1).mean()
     print(f"novel target flagged in {flagged_novel:.2f} of seeds; library target by 5,000 steps {early_false:.2f}")
-    # Measured: library target falsely flagged in 11 % of seeds by 5,000 steps (pooled).
-    assert early_false <= 0.11 + _binomial_margin(0.11, z=3.0)
-    assert flagged_novel >= 0.5
+    late_false = episodes[0.01].novel.values.any(-1).mean()
+    # Measured: library target falsely flagged in 0 % of seeds by 5,000 steps
+    # and 3 % by 12,000; the held-out target in 20 % by 12,000.
+    assert early_false <= 0.0 + _binomial_margin(0.0, z=3.0)
+    assert flagged_novel >= 1 / NUM_SEEDS
+    assert flagged_novel > late_false
 
 
 @pytest.mark.slow
-def test_paper_scale_btlt_localizes_every_seed_by_20000_steps_and_novelty_false_alarms_accumulate():
-    # Measured once (64 seeds, key 2): P(true) >= 0.95 for good in 100 % of seeds by
-    # 20,000 steps, and the paper's novelty test flags the library target in 100 %.
+def test_paper_scale_btlt_localizes_most_seeds_by_20000_steps_and_novelty_false_alarms_accumulate():
+    # Measured once (64 seeds, keys 2 and 3): P(true) >= 0.95 for good in 89 % of
+    # seeds by 20,000 steps, and the novelty test, repeated at every step, flags
+    # the library target in none by 5,000 steps but 28 % by 20,000.
     ds = run_localization(four_corner_library(slip=0.01), None, TARGET, 20_000, 64, key=jax.random.key(21))
     settle = _confident_for_good(ds.btlt.values[..., TARGET])
-    assert np.mean(settle <= 20_000) >= 1.0 - _binomial_margin(1.0, n=64)
-    assert np.mean(ds.novel.values.any(-1)) >= 0.9
+    assert np.mean(settle <= 20_000) >= 0.89 - _binomial_margin(0.89, n=64)
+    flagged = ds.novel.values
+    assert np.mean(flagged.any(-1)) >= 0.28 - _binomial_margin(0.28, n=64)
+    assert np.mean(flagged.any(-1)) > np.mean(flagged[:, :5000].any(-1))

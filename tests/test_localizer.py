@@ -1,4 +1,4 @@
-"""The anytime localizer equals the full recompute and the batch functions."""
+"""The anytime localizer against a scipy reference from the raw rewards, and equal to its own full recompute."""
 
 import jax
 import jax.numpy as jnp
@@ -6,22 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import stats
 
-from btlt_ppl import (
-    NormalGamma,
-    RewardStats,
-    across_library_prior,
-    posterior,
-    task_frequency_log_prior,
-)
-from btlt_ppl.localize import (
-    Localizer,
-    btlt_log_likelihood,
-    mse_distance,
-    novelty_test,
-    task_posterior,
-    trivial_bayes_log_likelihood,
-)
+from btlt_ppl import NormalGamma, across_library_prior, subjective_prior, task_frequency_log_prior
+from btlt_ppl.localize import Localizer, novel_task_prior, task_posterior
 
 NUM_TASKS, SHAPE = 4, (3, 2)
 NUM_PAIRS = 6
@@ -59,9 +47,9 @@ def assert_state_equals_recompute(localizer, state):
     full = localizer.recompute(state)
     # Same dtypes, so that recompute can run inside lax.scan too.
     assert jax.tree.map(lambda x: x.dtype, full) == jax.tree.map(lambda x: x.dtype, state)
-    for field in ("log_lik_btlt", "log_lik_trivial", "sq_dist_mse"):
+    for field in ("log_lik_btlt", "log_lik_trivial", "log_lik_generative", "sq_dist_mse", "log_lik_novel"):
         np.testing.assert_allclose(
-            getattr(state, field), getattr(full, field), rtol=RTOL, atol=1e-12, err_msg=field
+            getattr(state, field), getattr(full, field), rtol=RTOL, atol=1e-9, err_msg=field
         )
     np.testing.assert_array_equal(state.num_exceed, full.num_exceed)
 
@@ -103,37 +91,109 @@ def test_a_long_sequence_inside_scan_equals_the_full_recompute():
     assert_state_equals_recompute(LOCALIZER, state)
 
 
-def test_recompute_equals_the_batch_functions():
+PRIOR = (0.3, 1.5, 2.0, 1.0)  # a subjective target prior, so that the reference needs no library moments
+
+
+def scipy_reference(library, pairs, rewards, min_samples, novelty_min_samples, confidence, statistic, novel):
+    """Every running sum of the localizer, from the raw rewards with numpy and scipy only.
+
+    ``library`` fields are ``[n_tasks, P]``; ``novel`` is the novel task's
+    ``(theta0, tau0, alpha0, beta0)`` per pair; the target prior is :data:`PRIOR`.
+    """
+    theta, tau, alpha, beta = (np.asarray(x) for x in library)
+    t0, k0, a0, b0 = PRIOR
+    num_tasks, num_pairs = theta.shape
+    out = {k: np.zeros(num_tasks) for k in ("btlt", "trivial", "generative", "mse")}
+    out["exceed"], out["novel"] = np.zeros(num_tasks, int), 0.0
+    critical = stats.norm.ppf((1 + confidence) / 2)
+    for p in range(num_pairs):
+        r = rewards[pairs == p]
+        n = len(r)
+        if n == 0:
+            continue
+        mean, sq = r.mean(), ((r - r.mean()) ** 2).sum()
+        k_tau, k_alpha = k0 + n, a0 + n / 2
+        k_theta = (k0 * t0 + r.sum()) / k_tau
+        k_beta = b0 + sq / 2 + k0 * n * (mean - t0) ** 2 / (2 * k_tau)
+        scored = mean if statistic == "sample_mean" else k_theta
+        for i in range(num_tasks):
+            th, ta, al, be = theta[i, p], tau[i, p], alpha[i, p], beta[i, p]
+            shape = be / al * (np.eye(n) + 1 / ta)
+            out["generative"][i] += stats.multivariate_t(np.full(n, th), shape, df=2 * al).logpdf(r)
+            if n >= min_samples:
+                out["btlt"][i] += stats.t.logpdf(scored, 2 * al, th, np.sqrt(be / (al * n)))
+                out["trivial"][i] += stats.norm.logpdf(r, th, np.sqrt(be / (al - 1))).sum()
+                out["mse"][i] += (k_theta - th) ** 2
+            if n >= novelty_min_samples:
+                if statistic == "sample_mean":
+                    var = k_beta / (k_alpha - 1) / n + be / (ta * (al - 1))
+                else:
+                    var = k_beta / (k_tau * (k_alpha - 1)) + be / (ta * (al - 1))
+                out["exceed"][i] += abs(scored - th) / np.sqrt(var) > critical
+        if n >= min_samples:
+            nt, nk, na, nb = (float(x[p]) for x in novel)
+            out["novel"] += stats.t.logpdf(scored, 2 * na, nt, np.sqrt(nb / na * (1 / nk + 1 / n)))
+    return out
+
+
+@pytest.mark.parametrize("statistic", ["sample_mean", "posterior_mean"])
+def test_running_sums_equal_a_scipy_reference_from_the_raw_rewards(statistic):
     rng = np.random.default_rng(5)
-    pairs = rng.integers(0, NUM_PAIRS, 25)
-    state = run(LOCALIZER, UPDATE, pairs, rng.normal(0, 1, 25))
-    stats = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
-    target = posterior(across_library_prior(LIBRARY), stats)
-    np.testing.assert_allclose(
-        state.log_lik_btlt, btlt_log_likelihood(LIBRARY, target, stats.count, 2), rtol=RTOL
+    num_steps = 120
+    pairs = rng.integers(0, NUM_PAIRS, num_steps)
+    # Rewards of library task 2's laws, so that task 2 passes the novelty test and others fail it.
+    theta2 = np.asarray(LIBRARY.theta[2]).ravel()
+    sd2 = np.sqrt(np.asarray(LIBRARY.beta[2] / (LIBRARY.alpha[2] - 1)).ravel())
+    rewards = theta2[pairs] + sd2[pairs] * rng.normal(size=num_steps)
+    prior = subjective_prior(*PRIOR, shape=SHAPE)
+    localizer = Localizer.build(
+        LIBRARY, prior, min_samples=2, confidence=0.9, novelty_min_samples=3, statistic=statistic
     )
+    state = run(localizer, jax.jit(localizer.update), pairs, rewards)
+    flat = NormalGamma(*(np.asarray(x).reshape(NUM_TASKS, NUM_PAIRS) for x in LIBRARY))
+    novel = [np.asarray(x).reshape(NUM_PAIRS) for x in novel_task_prior(LIBRARY)]
+    want = scipy_reference(flat, pairs, rewards, 2, 3, 0.9, statistic, novel)
+    for field, key in (
+        ("log_lik_btlt", "btlt"),
+        ("log_lik_trivial", "trivial"),
+        ("log_lik_generative", "generative"),
+        ("sq_dist_mse", "mse"),
+        ("log_lik_novel", "novel"),
+    ):
+        np.testing.assert_allclose(getattr(state, field), want[key], rtol=1e-9, atol=1e-9, err_msg=field)
+    np.testing.assert_array_equal(state.num_exceed, want["exceed"])
+    assert want["exceed"].any() and not want["exceed"].all(), "the case must test both outcomes"
+    best = int(np.argmax(want["btlt"]))
+    assert int(localizer.best_task(state)) == best
+    assert bool(localizer.is_novel(state)) == (want["exceed"][best] > 0)
     np.testing.assert_allclose(
-        state.log_lik_trivial, trivial_bayes_log_likelihood(LIBRARY, stats, 2), rtol=RTOL
+        localizer.posterior(state, "generative"), task_posterior(want["generative"]), rtol=1e-8, atol=1e-14
     )
-    np.testing.assert_allclose(
-        state.sq_dist_mse, mse_distance(LIBRARY, target, stats.count, 2), rtol=RTOL
+
+
+def test_the_running_bonferroni_count_equals_scipy_t_p_values_at_its_fixed_level():
+    rng = np.random.default_rng(6)
+    pairs, rewards = rng.integers(0, NUM_PAIRS, 80), rng.normal(0, 2, 80)
+    localizer = Localizer.build(
+        LIBRARY, subjective_prior(*PRIOR, shape=SHAPE), correction="bonferroni", confidence=0.5
     )
-    exceed = [
-        int(jnp.sum(jnp.abs(r.z) > r.critical_value))
-        for r in (
-            novelty_test(NormalGamma(*(x[i] for x in LIBRARY)), target, stats.count, 0.9, 3)
-            for i in range(NUM_TASKS)
-        )
-    ]
-    np.testing.assert_array_equal(state.num_exceed, exceed)
-    log_prior = task_frequency_log_prior(jnp.array([3.0, 0.0, 1.0, 5.0]))
-    np.testing.assert_allclose(
-        LOCALIZER.posterior(state), task_posterior(state.log_lik_btlt, log_prior), rtol=RTOL
-    )
-    best = int(jnp.argmax(LOCALIZER.posterior(state)))
-    assert LOCALIZER.best_task(state) == best
-    assert LOCALIZER.best_task(state, "mse") == int(jnp.argmin(state.sq_dist_mse))
-    assert bool(LOCALIZER.is_novel(state)) == (exceed[best] > 0)
+    state = run(localizer, jax.jit(localizer.update), pairs, rewards)
+    theta, tau, alpha, beta = (np.asarray(x).reshape(NUM_TASKS, NUM_PAIRS) for x in LIBRARY)
+    t0, k0, a0, b0 = PRIOR
+    want = np.zeros(NUM_TASKS, int)
+    for p in range(NUM_PAIRS):
+        r = rewards[pairs == p]
+        n = len(r)
+        if n < 7:
+            continue
+        # The target's posterior under PRIOR, then t_{2 alpha_k} with scale^2 beta_k/(alpha_k n) + Var[M_g].
+        alpha_k = a0 + n / 2
+        beta_k = b0 + ((r - r.mean()) ** 2).sum() / 2 + k0 * n * (r.mean() - t0) ** 2 / (2 * (k0 + n))
+        scale = np.sqrt(beta_k / (alpha_k * n) + beta[:, p] / (tau[:, p] * (alpha[:, p] - 1)))
+        p_t = 2 * stats.t.sf(np.abs(r.mean() - theta[:, p]) / scale, 2 * alpha_k)
+        want += p_t <= 0.5 / NUM_PAIRS
+    assert want.any(), "the case must reject some pair to test anything"
+    np.testing.assert_array_equal(state.num_exceed, want)
 
 
 def test_init_gives_the_prior_and_no_novelty():
@@ -180,7 +240,7 @@ def test_update_vmaps_over_seeds_like_one_agent_at_a_time():
     batched = jax.jit(jax.vmap(rollout))(pairs, rewards)
     for seed in range(3):
         single = run(LOCALIZER, UPDATE, pairs[seed], rewards[seed])
-        np.testing.assert_allclose(batched.log_lik_btlt[seed], single.log_lik_btlt, rtol=1e-12)
+        np.testing.assert_allclose(batched.log_lik_btlt[seed], single.log_lik_btlt, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(batched.num_exceed[seed], single.num_exceed)
 
 

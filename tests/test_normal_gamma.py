@@ -352,3 +352,85 @@ def test_mismatched_shapes_raise_naming_the_arrays():
 def test_predictive_rejects_a_non_positive_number_of_rewards():
     with pytest.raises(ValueError, match="num"):
         predictive(NormalGamma(**GOOD_PRIOR), 0)
+
+
+# --------------------------------------------------------------------------- marginal likelihood, predictive, simulation
+
+from btlt_ppl.normal_gamma import (  # noqa: E402
+    log_gamma_half_ratio,
+    log_marginal_likelihood,
+    log_predictive_density,
+    sample_reward_stats,
+)
+
+
+def test_log_gamma_half_ratio_matches_scipy_across_the_series_switch():
+    from scipy.special import poch
+
+    a = np.concatenate([np.geomspace(0.05, 19.9, 40), [20.0], np.geomspace(20.01, 1e7, 60)])
+    # scipy's Pochhammer symbol Gamma(a + 1/2)/Gamma(a) is exact to ~2e-12 in
+    # log at every a (checked against 40-digit mpmath once), unlike the
+    # difference of two log-gammas, which loses digits past 1e4.
+    assert_allclose(log_gamma_half_ratio(a), np.log(poch(a, 0.5)), rtol=1e-12, atol=5e-12)
+
+
+def test_log_gamma_half_ratio_is_accurate_in_float32_where_the_difference_of_log_gammas_is_not():
+    from scipy.special import gammaln
+
+    a = np.array([5002.0, 20_000.0, 1e6])
+    exact = gammaln(a + 0.5) - gammaln(a)
+    got = np.asarray(log_gamma_half_ratio(jnp.asarray(a, jnp.float32)), np.float64)
+    # float32 resolves 6e-8 relative of a value near 4-7: 1e-6 absolute.
+    assert_allclose(got, exact, atol=1e-6)
+    naive = np.asarray(
+        jax.scipy.special.gammaln(jnp.asarray(a + 0.5, jnp.float32)) - jax.scipy.special.gammaln(jnp.asarray(a, jnp.float32))
+    )
+    assert np.max(np.abs(naive - exact)) > 1e-3
+
+
+@pytest.mark.parametrize("num", [1, 2, 7])
+def test_log_marginal_likelihood_is_the_scipy_multivariate_t_of_the_rewards(num):
+    ng = NormalGamma(0.4, 2.5, 3.0, 1.7)
+    rewards = np.random.default_rng(num).normal(0.3, 1.2, num)
+    shape = ng.beta / ng.alpha * (np.eye(num) + 1 / ng.tau)
+    want = stats.multivariate_t(loc=np.full(num, ng.theta), shape=shape, df=2 * ng.alpha).logpdf(rewards)
+    assert_allclose(log_marginal_likelihood(ng, reward_stats(rewards)), want, rtol=1e-12, atol=1e-12)
+
+
+def test_log_marginal_likelihood_of_no_rewards_is_zero_and_the_chain_rule_holds():
+    ng = NormalGamma(-1.0, 0.5, 2.2, 0.8)
+    assert float(log_marginal_likelihood(ng, empty_stats())) == 0.0
+    rewards = np.random.default_rng(0).normal(size=12)
+    chain, stats_ = 0.0, empty_stats()
+    for r in rewards:
+        chain += float(log_predictive_density(posterior(ng, stats_), r))
+        stats_ = add_reward(stats_, r)
+    assert_allclose(chain, log_marginal_likelihood(ng, reward_stats(rewards)), rtol=1e-12)
+
+
+def test_log_predictive_density_is_the_scipy_student_t_predictive():
+    ng = NormalGamma(2.0, 3.0, 4.5, 2.5)
+    x = np.linspace(-5, 9, 11)
+    scale = np.sqrt(ng.beta * (ng.tau + 1) / (ng.alpha * ng.tau))
+    assert_allclose(log_predictive_density(ng, x), stats.t.logpdf(x, 2 * ng.alpha, ng.theta, scale), rtol=1e-12)
+
+
+def test_sampled_reward_statistics_have_the_exact_marginal_laws():
+    # Given (M, lambda): rbar ~ N(M, 1/(n lambda)) and m2 ~ chi2_{n-1}/lambda. Over
+    # (M, lambda) ~ NG: rbar ~ t_{2a}(theta, sqrt(b/a (1/tau + 1/n))) and
+    # m2 a / (b (n - 1)) ~ F(n - 1, 2a). KS tests at level 1e-3 each.
+    ng = NormalGamma(1.0, 2.0, 3.0, 2.0)
+    n = 5.0
+    _, _, drawn = sample_reward_stats(jax.random.key(0), ng, jnp.full(20_000, n))
+    assert np.all(np.asarray(drawn.count) == n)
+    rbar = stats.t(2 * ng.alpha, ng.theta, np.sqrt(ng.beta / ng.alpha * (1 / ng.tau + 1 / n)))
+    assert stats.kstest(np.asarray(drawn.mean), rbar.cdf).pvalue > 1e-3
+    f = np.asarray(drawn.m2) * ng.alpha / (ng.beta * (n - 1))
+    assert stats.kstest(f, stats.f(n - 1, 2 * ng.alpha).cdf).pvalue > 1e-3
+    # The same test catches a law with the wrong spread (a negative control).
+    assert stats.kstest(1.5 * f, stats.f(n - 1, 2 * ng.alpha).cdf).pvalue < 1e-3
+
+
+def test_sampled_statistics_of_no_rewards_are_zero():
+    _, _, drawn = sample_reward_stats(jax.random.key(1), NormalGamma(0.0, 1.0, 2.0, 1.0), jnp.array([0.0, 1.0]))
+    assert float(drawn.mean[0]) == 0.0 and float(drawn.m2[0]) == 0.0 and float(drawn.m2[1]) == 0.0

@@ -39,12 +39,11 @@ LIBRARY = make_library()
 def some_target(seed=1, max_count=12):
     rng = np.random.default_rng(seed)
     count = rng.integers(0, max_count + 1, SHAPE).astype(float)
-    stats_ = RewardStats(
+    return RewardStats(
         jnp.asarray(count),
         jnp.asarray(np.where(count > 0, rng.normal(0, 2, SHAPE), 0.0)),
         jnp.asarray(count * rng.uniform(0.5, 2, SHAPE)),
     )
-    return stats_, posterior(subjective_prior(0.0, 1.0, 2.0, 1.0, shape=SHAPE), stats_)
 
 
 def task(i):
@@ -65,26 +64,34 @@ def holm_reference(p, tested, level):
 
 @pytest.mark.parametrize("confidence, min_samples", [(0.95, 7), (0.8, 3), (0.99, 1)])
 def test_corrected_tests_match_scipy_and_holm_reference(confidence, min_samples):
-    stats_, target = some_target()
+    stats_ = some_target()
+    prior = subjective_prior(0.0, 1.0, 2.0, 1.0, shape=SHAPE)
     results = {
-        c: novelty_test(task(1), target, stats_.count, confidence, min_samples, correction=c)
+        c: novelty_test(task(1), stats_, confidence, min_samples, correction=c, target_prior=prior)
         for c in ("none", "bonferroni", "holm")
     }
     m = int(np.sum(np.asarray(stats_.count) >= min_samples))
     level = 1 - confidence
     z = np.asarray(results["none"].z)
-    np.testing.assert_allclose(results["none"].p_value, np.where(z != 0, 2 * stats.norm.sf(abs(z)), 1.0), rtol=RTOL)
+    np.testing.assert_allclose(
+        results["none"].p_value, np.where(z != 0, 2 * stats.norm.sf(abs(z)), 1.0), rtol=RTOL, atol=1e-15
+    )
     np.testing.assert_allclose(results["bonferroni"].critical_value, stats.norm.isf(level / (2 * m)), rtol=RTOL)
-    theta_g, _, _, _ = (np.asarray(x) for x in task(1))
-    var_g = np.asarray(task(1).beta / (task(1).tau * (task(1).alpha - 1)))
-    th, tk, ak, bk = (np.asarray(x) for x in target)
-    p_t = 2 * stats.t.sf(np.abs(th - theta_g) / np.sqrt(bk / (ak * tk) + var_g), 2 * ak)
-    tested_grid = np.asarray(stats_.count) >= min_samples
-    np.testing.assert_allclose(results["holm"].p_value, np.where(tested_grid, p_t, 1.0), rtol=1e-8)
+    theta, tau, alpha, beta = (np.asarray(x) for x in task(1))
+    count, mean, m2 = (np.asarray(x) for x in stats_)
+    # The target's posterior under the prior (0, 1, 2, 1), written out: alpha_k and beta_k.
+    alpha_k = 2.0 + count / 2
+    beta_k = 1.0 + m2 / 2 + count * mean**2 / (2 * (1 + count))
+    # t_{2 alpha_k} of the difference, scale^2 = beta_k/(alpha_k n) + Var[M_g].
+    scale = np.sqrt(beta_k / (alpha_k * np.maximum(count, 1)) + beta / (tau * (alpha - 1)))
+    p_t = 2 * stats.t.sf(np.abs(mean - theta) / scale, 2 * alpha_k)
+    tested_grid = count >= min_samples
+    np.testing.assert_allclose(results["holm"].p_value, np.where(tested_grid, p_t, 1.0), rtol=1e-8, atol=1e-15)
     tested = np.asarray(results["holm"].tested).ravel()
     holm = holm_reference(np.asarray(results["holm"].p_value).ravel(), tested, level)
     np.testing.assert_array_equal(np.asarray(results["holm"].rejected).ravel(), holm)
     bonf = np.asarray(results["bonferroni"].rejected).ravel()
+    np.testing.assert_array_equal(bonf, tested & (np.asarray(results["holm"].p_value).ravel() <= level / m))
     # Holm rejects every pair Bonferroni rejects, and the global decisions agree.
     assert (holm >= bonf).all()
     assert bool(results["holm"].is_novel) == bool(results["bonferroni"].is_novel)
@@ -95,14 +102,16 @@ def test_holm_rejects_more_pairs_than_bonferroni_when_several_pairs_differ():
     shape = (10,)
     lib_task = NormalGamma(jnp.zeros(shape), jnp.full(shape, 1e4), jnp.full(shape, 500.0), jnp.full(shape, 500.0))
     count = jnp.full(shape, 1e4)
+    # A vanishing target prior: alpha_k = n/2 = 5000, beta_k = m2/2 = n/2, so
+    # the difference's scale is sqrt(beta_k/(alpha_k n) + Var[M_g]) = sqrt(1/n + 500/(1e4 * 499)).
     prior = subjective_prior(0.0, 1e-3, 1e-3, 1e-3, shape=shape)
-    sd = jnp.sqrt(mean_variance(posterior(prior, RewardStats(count, jnp.zeros(shape), count))) + mean_variance(lib_task))
-    # t of 2.75, 2.79 and 3.56 at 2e4 degrees of freedom: Bonferroni's 10-pair
+    sd = jnp.sqrt(1 / count + 500.0 / (1e4 * 499.0))
+    # t of 2.75, 2.79 and 3.56 at 1e4 degrees of freedom: Bonferroni's 10-pair
     # level needs |t| > 2.81, Holm's second and third steps only 2.77 and 2.73.
     means = sd * jnp.zeros(shape).at[:3].set(jnp.array([2.75, 2.79, 3.56]))
-    target = posterior(prior, RewardStats(count, means, count))
-    bonf = novelty_test(lib_task, target, count, 0.95, 7, "bonferroni")
-    holm = novelty_test(lib_task, target, count, 0.95, 7, "holm")
+    target = RewardStats(count, means, count)
+    bonf = novelty_test(lib_task, target, 0.95, 7, "bonferroni", target_prior=prior)
+    holm = novelty_test(lib_task, target, 0.95, 7, "holm", target_prior=prior)
     assert int(bonf.rejected.sum()) == 1 and int(holm.rejected.sum()) == 3
 
 
@@ -121,13 +130,13 @@ def test_type_one_error_of_the_corrected_tests_is_at_most_nominal():
     count = jnp.full(SHAPE, 60.0)
     num_reps = 4000
     null = simulate_null_targets(jax.random.key(3), lib_task, count, num_reps)
-    # A vanishing prior (tau, alpha, beta -> 0): E[M_k] is the sample mean and
-    # the target's t_{2 alpha_k} is the frequentist t of n - 1 = 59 degrees of
-    # freedom to within alpha's 1e-3, so the corrected p-values are exact.
+    # A vanishing prior (tau, alpha, beta -> 0): the target's variance estimate
+    # is its own m2/(n - 2) and the corrected tests' t has n = 60 degrees of
+    # freedom, within a few per cent of the classical t of n - 1.
     prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=SHAPE)
 
     def reject(stats_, correction):
-        return novelty_test(lib_task, posterior(prior, stats_), count, 0.95, 7, correction).is_novel
+        return novelty_test(lib_task, stats_, 0.95, 7, correction, target_prior=prior).is_novel
 
     rates = {
         c: float(jnp.mean(jax.vmap(lambda s: reject(s, c))(null))) for c in ("none", "bonferroni", "holm")
@@ -139,18 +148,18 @@ def test_type_one_error_of_the_corrected_tests_is_at_most_nominal():
     assert rates["none"] > 0.5
 
 
-def test_novel_log_likelihood_matches_the_scipy_prior_predictive():
-    stats_, target = some_target()
+def test_novel_log_likelihood_matches_the_scipy_prior_predictive_of_the_sample_mean():
+    stats_ = some_target()
     prior = novel_task_prior(LIBRARY)
-    got = novel_log_likelihood(prior, target, stats_.count, 2)
+    got = novel_log_likelihood(prior, stats_, 2)
     theta0, tau0, alpha0, beta0 = (np.asarray(x) for x in prior)
     count = np.asarray(stats_.count)
     used = count >= 2
     n = np.where(used, count, 1)
     want = stats.t.logpdf(
-        np.asarray(target.theta), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n))
+        np.asarray(stats_.mean), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n))
     )
-    np.testing.assert_allclose(got, want[used].sum(), rtol=RTOL)
+    np.testing.assert_allclose(got, want[used].sum(), rtol=RTOL, atol=1e-9)
 
 
 def test_novel_task_prior_is_never_more_certain_than_the_library():
@@ -172,16 +181,18 @@ def test_anytime_novelty_posterior_equals_the_batch_function():
         return localizer.update(state, *x), None
 
     state, _ = jax.lax.scan(body, localizer.init(), (jnp.asarray(pairs), jnp.asarray(rewards)))
-    np.testing.assert_allclose(state.log_lik_novel, localizer.recompute(state).log_lik_novel, rtol=1e-9)
+    np.testing.assert_allclose(
+        state.log_lik_novel, localizer.recompute(state).log_lik_novel, rtol=1e-9, atol=1e-9
+    )
     stats_ = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
-    target = posterior(prior, stats_)
-    want = novelty_posterior(LIBRARY, novel_task_prior(LIBRARY), target, stats_.count, prior_novel=0.2, min_samples=2)
-    np.testing.assert_allclose(localizer.novelty_posterior(state), want, rtol=1e-9)
+    want = novelty_posterior(LIBRARY, novel_task_prior(LIBRARY), stats_, prior_novel=0.2, min_samples=2)
+    np.testing.assert_allclose(localizer.novelty_posterior(state), want, rtol=1e-9, atol=1e-15)
     assert abs(float(jnp.sum(want)) - 1) < 1e-12
     np.testing.assert_allclose(
         jnp.log(want[:-1] / want[:-1].sum()),
-        jax.nn.log_softmax(btlt_log_likelihood(LIBRARY, target, stats_.count, 2)),
+        jax.nn.log_softmax(btlt_log_likelihood(LIBRARY, stats_, 2)),
         rtol=1e-9,
+        atol=1e-9,
     )
 
 
@@ -194,7 +205,7 @@ def test_on_demand_novelty_equals_the_running_flag_without_correction_and_is_exa
     assert bool(plain.novelty(state, "none").is_novel) == bool(plain.is_novel(state))
     stats_ = RewardStats(*(x.reshape(SHAPE) for x in state.stats))
     g = int(plain.best_task(state))
-    want = novelty_test(task(g), posterior(prior, stats_), stats_.count, 0.95, 3, "holm")
+    want = novelty_test(task(g), stats_, 0.95, 3, "holm", target_prior=prior)
     np.testing.assert_array_equal(np.asarray(plain.novelty(state).rejected).reshape(SHAPE), want.rejected)
     # The anytime Bonferroni counts at the fixed m = P = 20 pairs, and with
     # m given equal to the pairs tested so far it is the exact test.
@@ -205,43 +216,69 @@ def test_on_demand_novelty_equals_the_running_flag_without_correction_and_is_exa
     assert int(exact.recompute(state).num_exceed[g]) == int(exact.novelty(state, "bonferroni").rejected.sum())
 
 
-def test_the_novelty_posterior_is_calibrated_on_its_own_generative_model():
-    """Draw T from its prior over n + 1 hypotheses, sample means from T's law, score them."""
-    num_reps, count = 6000, jnp.full(SHAPE, 3.0)
+def novelty_model_targets(num_reps=20_000):
+    """``(truth is novel, per-pair means, counts)`` drawn from the novelty posterior's own model.
+
+    T from its uniform prior over n + 1 hypotheses; sample means from BTLT's law
+    of a library task's mean (scale^2 = beta/(alpha n)) or, for T_{n+1}, the
+    prior predictive (scale^2 = beta/alpha (1/tau + 1/n)): exactly the model's
+    likelihoods. One reward at two pairs only: little evidence, so that
+    P(novel) spreads over (0, 1).
+    """
+    count = jnp.zeros(SHAPE).at[0, :2].set(1.0)
     novel_prior = novel_task_prior(LIBRARY)
-    key_task, key_t, key_chi = jax.random.split(jax.random.key(11), 3)
+    key_task, key_t = jax.random.split(jax.random.key(11))
     truth = jax.random.randint(key_task, (num_reps,), 0, NUM_TASKS + 1)
     stacked = NormalGamma(*(jnp.concatenate([x, y[None]]) for x, y in zip(LIBRARY, novel_prior)))
     chosen = NormalGamma(*(x[truth] for x in stacked))
-    # BTLT's law of a library task's mean (scale^2 = beta/(alpha n)) and the
-    # prior predictive for T_{n+1}: exactly the model's likelihoods.
     is_novel = (truth == NUM_TASKS)[:, None, None]
-    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / count)
-    t = jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
-    mean = chosen.theta + jnp.sqrt(scale2) * t
-    del key_chi
+    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / jnp.maximum(count, 1))
+    mean = chosen.theta + jnp.sqrt(scale2) * jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
+    return np.asarray(truth == NUM_TASKS), mean, count
 
-    def prob_novel(m):
-        return novelty_posterior(LIBRARY, novel_prior, NormalGamma(m, 1.0, 2.0, 1.0), count)[-1]
 
-    p = np.asarray(jax.vmap(prob_novel)(mean))
-    hit = np.asarray(truth == NUM_TASKS)
-    # Reliability: in each probability bin, the novel frequency matches the
-    # mean predicted probability within 4 binomial standard errors.
+def prob_novel(mean, count):
+    novel_prior = novel_task_prior(LIBRARY)
+    return np.asarray(
+        jax.vmap(lambda m: novelty_posterior(LIBRARY, novel_prior, RewardStats(count, m, jnp.zeros_like(m)))[-1])(mean)
+    )
+
+
+def reliability_misses(p, hit, min_size=200):
+    """Per populated probability bin: is the novel frequency outside 4 binomial SEs of the mean prediction?
+
+    A two-sided false alarm of 6e-5 per bin for a calibrated predictor.
+    """
     bins = np.digitize(p, [0.1, 0.3, 0.5, 0.7, 0.9])
-    for b in np.unique(bins):
+    misses, sizes = [], np.bincount(bins, minlength=6)
+    for b in np.flatnonzero(sizes >= min_size):
         sel = bins == b
-        if sel.sum() < 30:
-            continue
         se = np.sqrt(max(p[sel].mean() * (1 - p[sel].mean()), 1e-3) / sel.sum())
-        assert abs(hit[sel].mean() - p[sel].mean()) < 4 * se + 1e-3
-    assert abs(hit.mean() - p.mean()) < 4 * np.sqrt(0.2 * 0.8 / num_reps)
+        misses.append(abs(hit[sel].mean() - p[sel].mean()) >= 4 * se + 1e-3)
+    return np.array(misses), sizes
+
+
+def test_the_novelty_posterior_is_calibrated_on_its_own_generative_model():
+    hit, mean, count = novelty_model_targets()
+    p = prob_novel(mean, count)
+    misses, sizes = reliability_misses(p, hit)
+    assert (sizes >= 200).all(), f"every bin needs targets to test; got {sizes}"
+    assert not misses.any()
+    assert abs(hit.mean() - p.mean()) < 4 * np.sqrt(0.2 * 0.8 / hit.size)
+
+
+def test_the_calibration_check_catches_an_overconfident_novelty_posterior():
+    # Negative control of the test above: the same targets scored as if each
+    # pair had 4 times its samples must fail the reliability band in some bin.
+    hit, mean, count = novelty_model_targets()
+    misses, _ = reliability_misses(prob_novel(mean, 4 * count), hit)
+    assert misses.any()
 
 
 def test_bad_corrections_and_novel_priors_are_refused():
-    stats_, target = some_target()
+    stats_ = some_target()
     with pytest.raises(ValueError, match="correction must be one of"):
-        novelty_test(task(0), target, stats_.count, correction="sidak")
+        novelty_test(task(0), stats_, correction="sidak", target_prior=across_library_prior(LIBRARY))
     with pytest.raises(ValueError, match="correction must be one of"):
         Localizer.build(LIBRARY, across_library_prior(LIBRARY), correction="fdr")
     with pytest.raises(ValueError, match=r"prior_novel must lie in \(0.0, 1.0\)"):

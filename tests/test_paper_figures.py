@@ -1,5 +1,6 @@
 """Paper figures: every module runs at tiny sizes, plots from its saved result, and CLAIMS.md is generated from them."""
 
+import re
 from importlib import import_module
 from pathlib import Path
 
@@ -23,6 +24,7 @@ EXPECTED = {
     "fig_novelty": ("flagged_fraction", "ever_flagged", "entries_before_flag"),
     "fig_two_goal": ("p_base_quartiles", "max_p_base_before_far", "far_entries_to_flag"),
     "fig_transition_keys": ("p_true_quartiles", "final_correct", "final_p_true"),
+    "fig_statistic": ("final_correct", "final_p_true", "localization_step", "one_reward_p_task"),
     "fig_dendrogram": ("fc_linkage", "tc_linkage", "tc_label", "tc_ari"),
     "fig_transfer": ("learning_curve", "margin_over_scratch", "margin_se"),
 }
@@ -56,9 +58,36 @@ def test_each_figure_saves_its_variables_and_a_png_and_its_checks_are_its_claims
     assert all(c.verdict in ("yes", "partly", "no") and (c.verdict == "yes" or c.reason) for c in rows)
 
 
-def test_claims_table_regenerates_identically_from_the_saved_results(results):
+def _table_rows(text):
+    """``(figure, paper, measured, verdict, reason)`` per row of a CLAIMS.md table."""
+    rows = [line for line in text.splitlines() if line.startswith("| fig") and not line.startswith("| figure |")]
+    return [tuple(c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]) for line in rows]
+
+
+def test_claims_table_holds_one_row_per_saved_check_with_its_verdict(results):
+    # The table is rendered from the claims functions; the checks were stored
+    # in each .nc when it was computed. Both must agree row by row.
     out, _ = results
-    assert (out / "CLAIMS.md").read_text() == render(collect(out))
+    rows = _table_rows((out / "CLAIMS.md").read_text())
+    expected = []
+    for name in FIGURES:
+        ds = load_result(out / f"{name}.nc")
+        expected += [(name, bool(passed)) for passed in ds.check_passed.values]
+    assert [(r[0], r[3] == "yes") for r in rows] == expected
+    assert all(r[3] in ("yes", "partly", "no") for r in rows)
+
+
+def test_claims_table_states_the_medians_of_the_saved_localization_steps(results):
+    # An independent reading of one figure's numbers: the medians in the Fig. 4
+    # row are those of the saved localization steps, computed here with numpy.
+    out, _ = results
+    ds = load_result(out / "fig4_task_switching.nc")
+    steps = ds.sizes["step"]
+    row = next(r for r in _table_rows((out / "CLAIMS.md").read_text()) if r[0] == "fig4_task_switching")
+    for policy in ds.policy.values:
+        median = np.median(ds.localization_step.sel(policy=policy).values)
+        shown = f"> {steps:,}" if median > steps else f"{int(round(median)):,}"
+        assert f"median {shown}" in row[2], (policy, row[2])
 
 
 def test_committed_claims_table_matches_the_committed_results():

@@ -185,13 +185,13 @@ def slip_rates(slip_libraries, slip_episodes):
     return {k: np.mean(v) for k, v in hits.items()}
 
 
-# Measured (4 independent replications of this design, each 192 episodes):
-# transition TB 0.95 +- 0.015, pair TB 0.54 +- 0.04; transition BTLT 0.80 +-
-# 0.014, pair BTLT 0.34 +- 0.011. One replication's binomial sd is <= 0.036,
-# so each bound below sits >= 3.5 sd from the measured rate.
+# Measured (4 independent replications of this design, each 192 episodes, BTLT
+# on the sample means): transition TB 0.97 +- 0.005, pair TB 0.56 +- 0.04;
+# transition BTLT 0.96 +- 0.01, pair BTLT 0.62 +- 0.015. One replication's
+# binomial sd is <= 0.036, so each bound below sits >= 3.5 sd from the measured rate.
 @pytest.mark.parametrize(
     "method, transition_above, pair_below",
-    [("trivial_bayes", 0.80, 0.70), ("btlt", 0.65, 0.50)],
+    [("trivial_bayes", 0.90, 0.70), ("btlt", 0.90, 0.75)],
 )
 def test_transition_keys_localize_at_slip_0_1_where_pair_keys_do_not(
     slip_rates, method, transition_above, pair_below

@@ -4,10 +4,10 @@ import jax
 import numpy as np
 import pytest
 
+from scipy import special, stats
+
 from btlt_ppl.envs.suites import four_corner_suite
 from btlt_ppl.library import build_library
-from btlt_ppl.localize import btlt_log_likelihood, task_posterior
-from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
 from btlt_ppl.rollout import make_localizer, replay, run_localization
 
 
@@ -24,7 +24,7 @@ def episodes(library):
 
 def test_dataset_has_the_documented_variables_and_dims(episodes):
     assert dict(episodes.sizes) == {"seed": 8, "step": 300, "task": 4}
-    for name in ("btlt", "trivial_bayes", "mse_best", "reward", "novel", "pair", "done"):
+    for name in ("btlt", "trivial_bayes", "generative", "mse_best", "reward", "novel", "pair", "done"):
         assert name in episodes
     assert episodes.btlt.dims == ("seed", "step", "task")
     assert episodes.attrs["target_index"] == 1
@@ -38,26 +38,36 @@ def test_same_key_same_numbers_and_seeds_differ(library, episodes):
     assert not np.array_equal(episodes.reward[0], episodes.reward[1])
 
 
-def test_final_btlt_posterior_equals_the_closed_form_on_the_visited_pairs(library, episodes):
-    localizer = make_localizer(library)
-    pairs = episodes.pair.values[0]
-    rewards = episodes.reward.values[0]
-    num_pairs = localizer.num_pairs
-    per_pair = [rewards[pairs == p] for p in range(num_pairs)]
-    count = np.array([len(r) for r in per_pair], float)
-    mean = np.array([r.mean() if len(r) else 0.0 for r in per_pair])
-    m2 = np.array([((r - r.mean()) ** 2).sum() if len(r) else 0.0 for r in per_pair])
-    stats = reward_stats(np.zeros((num_pairs, 1)))._replace(count=count, mean=mean, m2=m2)
-    target = posterior(localizer.target_prior, stats)
-    flat = NormalGamma(*(np.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior))
-    expected = task_posterior(btlt_log_likelihood(flat, target, count))
-    np.testing.assert_allclose(episodes.btlt.values[0, -1], expected, rtol=1e-9, atol=1e-12)
+def test_posteriors_after_every_checked_step_equal_scipy_from_the_recorded_rewards(library, episodes):
+    # An independent reference: the recorded pairs and rewards of one agent,
+    # grouped by pair in numpy, scored with scipy's Student-t (BTLT: the law of
+    # the sample mean), normal (Trivial Bayes) and multivariate t (the
+    # generative model's marginal of each pair's rewards).
+    theta, tau, alpha, beta = (np.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior)
+    for seed, step in ((0, 299), (3, 120)):
+        pairs = episodes.pair.values[seed, : step + 1]
+        rewards = episodes.reward.values[seed, : step + 1]
+        log_lik = {m: np.zeros(library.num_tasks) for m in ("btlt", "trivial_bayes", "generative")}
+        for p in np.unique(pairs):
+            r = rewards[pairs == p]
+            n = len(r)
+            for i in range(library.num_tasks):
+                th, ta, al, be = theta[i, p], tau[i, p], alpha[i, p], beta[i, p]
+                log_lik["btlt"][i] += stats.t.logpdf(r.mean(), 2 * al, th, np.sqrt(be / (al * n)))
+                log_lik["trivial_bayes"][i] += stats.norm.logpdf(r, th, np.sqrt(be / (al - 1))).sum()
+                shape = be / al * (np.eye(n) + 1 / ta)
+                log_lik["generative"][i] += stats.multivariate_t(np.full(n, th), shape, df=2 * al).logpdf(r)
+        for method, values in log_lik.items():
+            np.testing.assert_allclose(
+                episodes[method].values[seed, step], special.softmax(values), rtol=1e-8, atol=1e-12, err_msg=method
+            )
 
 
 def test_replay_of_recorded_steps_reproduces_the_episode(library, episodes):
     localizer = make_localizer(library)
     rec = jax.vmap(replay, in_axes=(None, 0, 0))(localizer, episodes.pair.values, episodes.reward.values)
     np.testing.assert_allclose(rec.probs_btlt, episodes.btlt.values, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(rec.probs_generative, episodes.generative.values, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(rec.novel, episodes.novel.values)
     np.testing.assert_array_equal(rec.mse_best, episodes.mse_best.values)
 
@@ -97,6 +107,7 @@ def test_target_outside_the_library_is_accepted_and_labelled(library):
         (dict(target=7), "target"),
         (dict(confidence=1.0), "confidence"),
         (dict(min_samples=0), "min_samples"),
+        (dict(statistic="median"), "statistic"),
     ],
 )
 def test_bad_arguments_are_refused(library, kwargs, match):

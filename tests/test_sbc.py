@@ -61,26 +61,6 @@ def test_plots_draw_from_a_saved_result(result, tmp_path):
     assert "exact" in sbc.describe(loaded)
 
 
-def test_target_means_follow_btlt_student_t():
-    import jax
-
-    from btlt_ppl import NormalGamma
-
-    library = NormalGamma(
-        np.array([[0.0], [5.0]]), np.ones((2, 1)), np.full((2, 1), 3.0), np.full((2, 1), 3.0)
-    )
-    count = np.array([4.0])
-    draws = jax.vmap(lambda k: sbc.sample_target_means(k, library, 1, count))(
-        jax.random.split(jax.random.key(0), 20_000)
-    )
-    # t_6 with scale sqrt(3/(3*4)) = 0.5: mean 5, variance 0.25 * 6/4 = 0.375.
-    # Standard error of the mean sqrt(0.375/20000) = 0.0043; allow 5 of them.
-    assert abs(float(draws.mean()) - 5.0) < 0.022
-    # t_6 has excess kurtosis 3, so the variance estimate has standard error
-    # 0.375 * sqrt((6 - 1) / 20000) = 0.0059; allow 5 of them.
-    assert abs(float(draws.var()) - 0.375) < 0.03
-
-
 @pytest.mark.parametrize(
     "kwargs, name",
     [({"profile": "huge"}, "profile"), ({"num_exact": 0}, "num_exact"), ({"num_chains": 2}, "num_chains")],

@@ -21,6 +21,7 @@ def test_every_check_of_the_tiny_run_holds(result):
         "normaltest_rejects_every_slip_mixture",
         "normaltest_keeps_goal_entry_at_slip_0",
         "every_method_localizes_at_slip_0",
+        "btlt_converges_at_slip_0",
         "trivial_bayes_converges_at_slip_0",
         "trivial_bayes_errs_more_under_slip",
         "trivial_bayes_swings_more_under_slip",

@@ -76,10 +76,10 @@ def test_both_keyings_replay_the_same_runs_but_score_them_differently(result):
 def test_plot_draws_from_a_saved_result(result, tmp_path):
     loaded = load_result(save_result(result, tmp_path / "thresholds.nc"))
     figures = thresholds.plot(loaded)
-    assert set(figures) == {"heat_maps_paper_z", "over_time_paper_z"}
+    assert set(figures) == {f"{kind}_{test}" for kind in ("heat_maps", "over_time") for test in thresholds.NOVELTY_TESTS}
     assert all(fig.axes for fig in figures.values())
     # One row of three heat maps (and their colour bars) per keying.
-    assert len(figures["heat_maps_paper_z"].axes) == 2 * 3 * 2
+    assert len(figures["heat_maps_z"].axes) == 2 * 3 * 2
     text = thresholds.describe(loaded)
     assert "c = 0.95, m = 7" in text and "pair-keyed" in text and "transition-keyed" in text
 

@@ -31,15 +31,24 @@ def test_flipped_target_labels_fall_below_chance(result):
     assert float((assigned == flipped).mean()) < 0.5 < float(result.chance_bound)
 
 
-def test_found_clusters_do_not_match_shuffled_labels(result):
+def test_found_clusters_beat_a_permutation_test_of_the_true_labels(result):
+    # A permutation test: the found clustering agrees with the true labels
+    # better than with 95 % of their random relabellings. A clustering that
+    # ignored the task structure would sit inside that null distribution.
     found = result.found_label.sel(suite="two_centre", measure="btlt").values
     labels = result.task_label.values
+    observed = similarity.adjusted_rand_index(labels, found)
     rng = np.random.default_rng(0)
-    shuffled = [similarity.adjusted_rand_index(rng.permutation(labels), found) for _ in range(200)]
-    # Of the C(8, 4) / 2 = 35 distinct balanced splits only the true one has
-    # ARI 1, so 200 shuffles hit it about 6 times; the rest are far below.
-    assert np.mean(np.isclose(shuffled, 1.0)) < 0.15
-    assert np.median(shuffled) < 0.3
+    null = np.array([similarity.adjusted_rand_index(rng.permutation(labels), found) for _ in range(500)])
+    p_value = (1 + np.sum(null >= observed)) / (1 + null.size)
+    assert p_value < 0.05, f"ARI {observed:.2f}, permutation p = {p_value:.3f}"
+    # Negative control: a clustering drawn independently of the tasks is not significant.
+    random_clusters = rng.integers(0, 2, labels.size)
+    control = similarity.adjusted_rand_index(labels, random_clusters)
+    null_control = np.array(
+        [similarity.adjusted_rand_index(rng.permutation(labels), random_clusters) for _ in range(500)]
+    )
+    assert (1 + np.sum(null_control >= control)) / 501 > 0.05
 
 
 def _pair_counting_ari(a, b):

@@ -1,27 +1,43 @@
-r"""Calibration of the task posterior: how often is :math:`T_i` the truth when :math:`P(T_i) = p`?
+r"""Calibration of the task posterior against the truth: reliability, ECE and KL to the exact posterior.
 
 Episodes: the four-corner library (slip 1 %), random exploration, every
-library task in turn as the target, ``num_seeds`` agents each
-(:func:`btlt_ppl.rollout.run_localization`, vmapped over seeds), read at
-several step budgets. Every (episode, budget) gives one probability vector
-over the 14 tasks, from four predictors:
+library task in turn as the target, ``num_seeds`` agents each, read at
+several step budgets. The visits of an episode do not depend on its task
+(random actions, goals in the same corners), so each episode's visit sequence
+carries two reward sequences, the two **data** sources:
 
-=================================  ========================================================
-predictor                          probabilities
-=================================  ========================================================
-``btlt``                           BTLT on the grid world's rewards
-``trivial_bayes``                  Trivial Bayes on the same rewards
-``btlt_synthetic``                 BTLT on target means drawn from the model it assumes
-                                   (:func:`btlt_ppl.validation.sbc.sample_target_means`),
-                                   with the episode's own counts and true task
-``btlt_synthetic_overconfident``   the same means scored as if every pair had
-                                   ``OVERCONFIDENCE`` times its samples (negative control)
-=================================  ========================================================
+``grid_world``
+    the world's own rewards, keyed by the report's ``reward_key``: with pair
+    keys and slip every method's model is misspecified (the rewards of a pair
+    beside a wall are a mixture), with transition keys the generative model is
+    the world's exact law;
+``generative``
+    rewards simulated from the generative task-identity model (SPEC section
+    6) given the episode's task: per key :math:`(M, \lambda)` from the task's
+    library posterior, every reward :math:`\mathcal N(M, 1/\lambda)`. Here the
+    exact posterior is known, and every method is measured against it.
+
+Every (data, episode, budget) gives one probability vector over the 14 tasks
+from each **predictor**, all computed from the per-key statistics of the
+rewards so far:
+
+===========================  ========================================================
+predictor                    probabilities
+===========================  ========================================================
+``generative``               the exact posterior of the generative model
+                             (:func:`~btlt_ppl.localize.generative_log_likelihood`)
+``btlt``                     BTLT on the sample means (the default)
+``btlt_posterior_mean``      BTLT on the posterior means under the moment-matched
+                             across-library prior (the paper read literally)
+``trivial_bayes``            Trivial Bayes
+``generative_overconfident`` the exact posterior computed as if every key had
+                             ``OVERCONFIDENCE`` times its rewards (negative control)
+===========================  ========================================================
 
 MSE gives no probability, so it has no reliability diagram; its argmin accuracy
 is reported beside the others.
 
-Figures of merit, per predictor and budget:
+Figures of merit, per data, predictor and budget:
 
 - the expected calibration error over all (episode, task) probabilities,
   pooled over the tasks (10 equal-width bins :math:`B_b`, :math:`N` = episodes
@@ -38,20 +54,23 @@ Figures of merit, per predictor and budget:
   probabilities, :math:`T^*_e \sim \mathrm{Categorical}(p_e)`: the ECE that
   binomial noise alone produces for a perfectly calibrated predictor with
   these probabilities. Episodes are independent within a budget, so the bound
-  is valid per budget (not pooled over budgets, which share episodes);
+  is valid per budget;
 - top-label confidence :math:`\overline{\max_i p_{ei}}` against the accuracy of
-  :math:`\arg\max_i p_{ei}`; confidence above accuracy is over-confidence.
+  :math:`\arg\max_i p_{ei}`; confidence above accuracy is over-confidence;
+- the mean :math:`\mathrm{KL}(p^{\mathrm{exact}}_e \,\|\, p_e) = \sum_i
+  p^{\mathrm{exact}}_{ei} \log(p^{\mathrm{exact}}_{ei}/p_{ei})` over episodes,
+  the information a method loses against the generative model's posterior.
 
 The reliability diagram (pooled over budgets) shows per bin the frequency
 :math:`\bar y_b` with 95 % Clopper-Pearson intervals against :math:`\bar p_b`.
 
-Checks (gates) concern what must hold whatever the world does: BTLT under its
-own generative model is within its consistency bound at every budget
-(false alarm ``LEVEL`` per budget), and the over-confident control and Trivial
-Bayes under slip exceed theirs at some budget. Whether BTLT is calibrated on
-the grid world is a *finding*, not a gate: it is the data variable
-``within_bound`` and is stated by :func:`describe`, so a mis-calibration the
-method genuinely has is reported rather than failing the report.
+Checks (gates) concern what must hold whatever the world does: on generative
+data the exact posterior is within its consistency bound at every budget
+(false alarm ``LEVEL`` per budget) and the over-confident control exceeds its
+bound at some budget; on the grid world with pair keys Trivial Bayes exceeds
+its bound (the paper's negative result). How calibrated BTLT is, on either
+data, is a *finding* (``within_bound``, ``kl_to_exact``), stated by
+:func:`describe`.
 
 References
 ----------
@@ -74,15 +93,24 @@ from scipy import stats
 from tqdm import tqdm
 
 from btlt_ppl.keys import check_reward_key, key_index
-from btlt_ppl.localize import btlt_log_likelihood, task_posterior
-from btlt_ppl.normal_gamma import NormalGamma
-from btlt_ppl.rollout import run_localization
+from btlt_ppl.localize import (
+    btlt_log_likelihood,
+    generative_log_likelihood,
+    log_task_posterior,
+    mse_distance,
+    trivial_bayes_log_likelihood,
+)
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
+from btlt_ppl.priors import across_library_prior
+from btlt_ppl.rollout import make_localizer
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
 from btlt_ppl.validation._sizes import resolve_sizes
-from btlt_ppl.validation.sbc import OVERCONFIDENCE, sample_target_means
+from btlt_ppl.validation.sbc import OVERCONFIDENCE
+from btlt_ppl.validation.slip import explore, target_params
 
 __all__ = [
+    "DATA",
     "LEVEL",
     "NUM_BINS",
     "PREDICTORS",
@@ -94,29 +122,24 @@ __all__ = [
     "run",
 ]
 
-TITLE = "Calibration of the task posterior: reliability of P(T_i), per method"
+TITLE = "Calibration of the task posterior: reliability and KL to the exact posterior, per method"
 
-PREDICTORS = ("btlt", "trivial_bayes", "btlt_synthetic", "btlt_synthetic_overconfident")
+DATA = ("grid_world", "generative")
+PREDICTORS = ("generative", "btlt", "btlt_posterior_mean", "trivial_bayes", "generative_overconfident")
 NUM_BINS = 10
 #: Level of the consistency bound: its false-alarm rate per budget.
 LEVEL = 1e-3
 _CREDIBILITY = 0.95
+_KEY_TAG = 17  # folded into the seed for the generative rewards
 
 SIZES = {
-    "tiny": {"slip": 0.01, "num_seeds": 4, "budgets": (100, 1000), "num_resamples": 2000, "batch_size": 64},
-    "quick": {
-        "slip": 0.01,
-        "num_seeds": 24,
-        "budgets": (100, 300, 1000, 3000),
-        "num_resamples": 2000,
-        "batch_size": 64,
-    },
+    "tiny": {"slip": 0.01, "num_seeds": 4, "budgets": (100, 1000), "num_resamples": 2000},
+    "quick": {"slip": 0.01, "num_seeds": 24, "budgets": (100, 300, 1000, 3000), "num_resamples": 2000},
     "paper": {
         "slip": 0.01,
         "num_seeds": 100,
         "budgets": (100, 300, 1000, 3000, 10_000),
         "num_resamples": 5000,
-        "batch_size": 64,
     },
 }
 
@@ -187,23 +210,54 @@ def _reliability(probs, truth, num_bins=NUM_BINS):
     )
 
 
-@partial(jax.jit, static_argnames=("batch_size",))
-def _synthetic_probs(key, library, truth, counts, count_scale, batch_size):
-    """BTLT probabilities ``[budgets, episodes, tasks]`` on means drawn from its own model."""
-    num_budgets, num_episodes, _ = counts.shape
-    keys = jax.random.split(key, num_budgets * num_episodes)
-    tasks = jnp.tile(truth, num_budgets)
+@partial(jax.jit, static_argnames=("world", "num_steps"))
+def _trajectories(keys, params, localizer, world, num_steps):
+    rec = explore(keys, params, localizer, world, num_steps)
+    return rec.pair, rec.outcome, rec.reward
 
-    def one(args):
-        key, task, count = args
-        means = sample_target_means(key, library, task, count)
-        target = NormalGamma(means, *(jnp.ones_like(means),) * 3)
-        return task_posterior(btlt_log_likelihood(library, target, count * count_scale))
 
-    flat = jax.lax.map(
-        one, (keys, tasks, counts.reshape(num_budgets * num_episodes, -1)), batch_size=batch_size
-    )
-    return flat.reshape(num_budgets, num_episodes, -1)
+@jax.jit
+def _generative_rewards(key, library: NormalGamma, task, keys):
+    r"""Rewards of one episode from the generative model: :math:`(M, \lambda) \sim \mathrm{NG}_T` per key, then :math:`\mathcal N(M_{k_t}, 1/\lambda_{k_t})`."""
+    key_lambda, key_mean, key_reward = jax.random.split(key, 3)
+    theta, tau, alpha, beta = (x[task] for x in library)
+    precision = jax.random.gamma(key_lambda, alpha) / beta
+    mean = theta + jax.random.normal(key_mean, theta.shape) * jax.lax.rsqrt(tau * precision)
+    noise = jax.random.normal(key_reward, keys.shape)
+    return mean[keys] + noise * jax.lax.rsqrt(precision[keys])
+
+
+def _stats_at(keys, rewards, budget, num_keys) -> RewardStats:
+    """Statistics per key of the first ``budget`` rewards of one episode (two-pass, exact)."""
+    used = (jnp.arange(keys.shape[0]) < budget).astype(rewards.dtype)
+    count = jax.ops.segment_sum(used, keys, num_keys)
+    total = jax.ops.segment_sum(used * rewards, keys, num_keys)
+    mean = jnp.where(count > 0, total / jnp.maximum(count, 1), 0.0)
+    m2 = jax.ops.segment_sum(used * (rewards - mean[keys]) ** 2, keys, num_keys)
+    return RewardStats(count, mean, m2)
+
+
+@jax.jit
+def _predictions(library, target_prior, keys, rewards, budget):
+    """Log posteriors ``[episode, predictor, task]`` and MSE's argmin ``[episode]`` after ``budget`` steps."""
+    num_keys = library.theta.shape[1]
+
+    def one(k, r):
+        stats = _stats_at(k, r, budget, num_keys)
+        scaled = RewardStats(stats.count * OVERCONFIDENCE, stats.mean, stats.m2 * OVERCONFIDENCE)
+        log_lik = jnp.stack(
+            [
+                generative_log_likelihood(library, stats),
+                btlt_log_likelihood(library, stats),
+                btlt_log_likelihood(library, stats, statistic="posterior_mean", target_prior=target_prior),
+                trivial_bayes_log_likelihood(library, stats),
+                generative_log_likelihood(library, scaled),
+            ]
+        )
+        target = posterior(target_prior, stats)
+        return log_task_posterior(log_lik), jnp.argmin(mse_distance(library, target, stats.count))
+
+    return jax.vmap(one)(keys, rewards)
 
 
 def _check_sizes(profile: str, overrides: dict) -> dict:
@@ -215,7 +269,7 @@ def _check_sizes(profile: str, overrides: dict) -> dict:
         or list(budgets) != sorted(set(budgets))
     ):
         raise ValueError(f"budgets must be increasing integers >= 1; got {sizes['budgets']!r}")
-    for name in ("num_seeds", "num_resamples", "batch_size"):
+    for name in ("num_seeds", "num_resamples"):
         value = sizes[name]
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
@@ -224,38 +278,33 @@ def _check_sizes(profile: str, overrides: dict) -> dict:
     return {**sizes, "budgets": [int(b) for b in budgets]}
 
 
-def _episodes(library, sizes, key, progress):
-    """Grid-world probabilities ``[predictor, budget, episode, task]``, truths, MSE answers and counts."""
-    budgets = np.array(sizes["budgets"])
-    num_pairs = library.posterior.theta[0].size
-    probs, truth, mse_best, counts = [], [], [], []
+def _episodes(library, sizes, seed, progress):
+    """Log posteriors ``[data, predictor, budget, episode, task]``, truths and MSE answers ``[data, budget, episode]``."""
+    budgets = sizes["budgets"]
+    flat = NormalGamma(*(jnp.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior))
+    target_prior = across_library_prior(flat)
+    localizer = make_localizer(library)
+    key_explore, key_rewards = jax.random.split(jax.random.key(seed))
+    num_seeds = sizes["num_seeds"]
+    log_post, mse_best, truth = [], [], []
     for target in tqdm(range(library.num_tasks), desc="calibration episodes", disable=not progress):
-        ds = run_localization(
-            library, None, target, int(budgets[-1]), sizes["num_seeds"], key=jax.random.fold_in(key, target)
+        keys = jax.random.split(jax.random.fold_in(key_explore, target), num_seeds)
+        params = target_params(library, np.full(num_seeds, target))
+        pair, outcome, world_rewards = _trajectories(keys, params, localizer, library.world, budgets[-1])
+        flat_keys = key_index(library.world, library.reward_key, pair, outcome)
+        generated = jax.vmap(_generative_rewards, in_axes=(0, None, None, 0))(
+            jax.random.split(jax.random.fold_in(key_rewards, target), num_seeds), flat, target, flat_keys
         )
-        at = ds.isel(step=budgets - 1).transpose("step", "seed", "task")
-        probs.append(np.stack([at["btlt"].values, at["trivial_bayes"].values]))
-        mse_best.append(at["mse_best"].values)
-        truth.append(np.full(sizes["num_seeds"], target))
-        # counts[budget, seed, pair]: visits among the first `budget` steps.
-        first = np.arange(budgets[-1])[None] < budgets[:, None]
-        pair = np.asarray(key_index(library.world, library.reward_key, ds["pair"].values, ds["outcome"].values))
-        flat = (
-            np.arange(len(budgets))[:, None, None] * pair.shape[0] + np.arange(pair.shape[0])[None, :, None]
-        )
-        flat = flat * num_pairs + pair[None]
-        counts.append(
-            np.bincount(
-                flat[np.broadcast_to(first[:, None], flat.shape)],
-                minlength=len(budgets) * pair.shape[0] * num_pairs,
-            ).reshape(len(budgets), pair.shape[0], num_pairs)
-        )
-    return (
-        np.concatenate(probs, axis=2),
-        np.concatenate(truth),
-        np.concatenate(mse_best, axis=1),
-        np.concatenate(counts, axis=1),
-    )
+        per_data = [
+            [jax.device_get(_predictions(flat, target_prior, flat_keys, rewards, b)) for b in budgets]
+            for rewards in (world_rewards, generated)
+        ]
+        log_post.append(np.stack([np.stack([p[0] for p in data]) for data in per_data]))
+        mse_best.append(np.stack([np.stack([p[1] for p in data]) for data in per_data]))
+        truth.append(np.full(num_seeds, target))
+    # log_post: [data, budget, episode, predictor, task] -> [data, predictor, budget, episode, task]
+    log_post = np.concatenate(log_post, axis=2).transpose(0, 3, 1, 2, 4)
+    return log_post, np.concatenate(truth), np.concatenate(mse_best, axis=2)
 
 
 def run(
@@ -267,17 +316,19 @@ def run(
     ----------
     profile : {"tiny", "quick", "paper"}
         Sizes from :data:`SIZES`.
-    reward_key : {"pair", "transition"}
-        Keying of the library's statistics (:mod:`btlt_ppl.keys`). The gate
-        ``trivial_bayes_miscalibrated_under_slip`` is the paper's negative
-        control and applies to pair keys only: keyed by transition the rewards
-        are normal and Trivial Bayes is the exact likelihood.
     seed : int
-        Target ``i``'s agents use ``fold_in(key_episodes, i)`` with
-        ``key_episodes, key_synthetic = split(key(seed))``; the consistency
+        Target ``i``'s agents explore with ``split(fold_in(key_explore, i),
+        num_seeds)`` and draw their generative rewards with
+        ``split(fold_in(key_rewards, i), num_seeds)``, where
+        ``key_explore, key_rewards = split(key(seed))``; the consistency
         resampling uses ``numpy.random.default_rng(seed)``.
     progress : bool
         Progress bar over the targets.
+    reward_key : {"pair", "transition"}
+        Keying of the library's statistics (:mod:`btlt_ppl.keys`). The gate
+        ``trivial_bayes_miscalibrated_under_slip`` is the paper's negative
+        control and applies to pair keys only: keyed by transition the world's
+        rewards are normal.
     **overrides
         Replace entries of the profile's sizes.
 
@@ -285,12 +336,13 @@ def run(
     -------
     xarray.Dataset
         A labelled result: ``ece``, ``ece_bound``, ``within_bound``,
-        ``mean_confidence`` and ``accuracy`` over ``(predictor, budget)``;
-        ``mse_accuracy`` over ``budget``; the reliability diagram
-        ``bin_confidence``, ``bin_frequency``, ``bin_count``, ``bin_low``,
-        ``bin_high`` over ``(predictor, bin)``; checks
-        ``btlt_synthetic_within_consistency_bound``,
-        ``overconfident_control_flagged`` and
+        ``mean_confidence``, ``accuracy`` and ``kl_to_exact`` over
+        ``(data, predictor, budget)``; ``mse_accuracy`` over ``(data,
+        budget)``; the reliability diagram ``bin_confidence``,
+        ``bin_frequency``, ``bin_count``, ``bin_low``, ``bin_high`` over
+        ``(data, predictor, bin)``; checks
+        ``exact_posterior_within_consistency_bound_on_its_model``,
+        ``overconfident_control_flagged`` and (pair keys)
         ``trivial_bayes_miscalibrated_under_slip``.
 
     Raises
@@ -300,58 +352,51 @@ def run(
     """
     sizes = _check_sizes(profile, overrides)
     library = four_corner_library(slip=sizes["slip"], reward_key=check_reward_key(reward_key))
-    key_episodes, key_synthetic = jax.random.split(jax.random.key(seed))
-    grid, truth, mse_best, counts = _episodes(library, sizes, key_episodes, progress)
-    flat = NormalGamma(*(jnp.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior))
-    synthetic = [
-        np.asarray(
-            _synthetic_probs(
-                key_synthetic,
-                flat,
-                jnp.asarray(truth),
-                jnp.asarray(counts, flat.theta.dtype),
-                scale,
-                sizes["batch_size"],
-            )
-        )
-        for scale in (1.0, OVERCONFIDENCE)
-    ]
-    probs = np.concatenate([grid, np.stack(synthetic)])  # [predictor, budget, episode, task]
+    log_post, truth, mse_best = _episodes(library, sizes, seed, progress)
+    probs = np.exp(log_post)  # [data, predictor, budget, episode, task]
 
     rng = np.random.default_rng(seed)
-    ece = np.array([[expected_calibration_error(p, truth) for p in by_budget] for by_budget in probs])
+    ece = np.array([[[expected_calibration_error(p, truth) for p in b] for b in d] for d in probs])
     bound = np.array(
-        [[_consistency_bound(rng, p, sizes["num_resamples"]) for p in by_budget] for by_budget in probs]
+        [[[_consistency_bound(rng, p, sizes["num_resamples"]) for p in b] for b in d] for d in probs]
     )
     mean_confidence = probs.max(axis=-1).mean(axis=-1)
     accuracy = (probs.argmax(axis=-1) == truth).mean(axis=-1)
-    pooled = [_reliability(p.reshape(-1, p.shape[-1]), np.tile(truth, len(sizes["budgets"]))) for p in probs]
-    bin_confidence, bin_frequency, bin_count, bin_low, bin_high = (np.stack(x) for x in zip(*pooled))
+    exact = log_post[:, PREDICTORS.index("generative")][:, None]
+    kl = np.sum(np.exp(exact) * (exact - log_post), axis=-1).mean(axis=-1)
+    tiled = np.tile(truth, len(sizes["budgets"]))
+    pooled = [[_reliability(p.reshape(-1, p.shape[-1]), tiled) for p in d] for d in probs]
+    bin_confidence, bin_frequency, bin_count, bin_low, bin_high = (
+        np.array([[cell[j] for cell in row] for row in pooled]) for j in range(5)
+    )
 
     within = ece <= bound
+    gen, grid = DATA.index("generative"), DATA.index("grid_world")
     index = {name: j for j, name in enumerate(PREDICTORS)}
     checks = {
-        "btlt_synthetic_within_consistency_bound": bool(within[index["btlt_synthetic"]].all()),
-        "overconfident_control_flagged": bool(not within[index["btlt_synthetic_overconfident"]].all()),
+        "exact_posterior_within_consistency_bound_on_its_model": bool(within[gen, index["generative"]].all()),
+        "overconfident_control_flagged": bool(not within[gen, index["generative_overconfident"]].all()),
     }
     if reward_key == "pair":
-        checks["trivial_bayes_miscalibrated_under_slip"] = bool(not within[index["trivial_bayes"]].all())
-    pb, pbin = ("predictor", "budget"), ("predictor", "bin")
+        checks["trivial_bayes_miscalibrated_under_slip"] = bool(not within[grid, index["trivial_bayes"]].all())
+    dpb, dpbin = ("data", "predictor", "budget"), ("data", "predictor", "bin")
     data_vars = {
-        "ece": (pb, ece),
-        "ece_bound": (pb, bound),
-        "within_bound": (pb, within),
-        "mean_confidence": (pb, mean_confidence),
-        "accuracy": (pb, accuracy),
-        "mse_accuracy": (("budget",), (mse_best == truth).mean(axis=-1)),
-        "bin_confidence": (pbin, bin_confidence),
-        "bin_frequency": (pbin, bin_frequency),
-        "bin_count": (pbin, bin_count),
-        "bin_low": (pbin, bin_low),
-        "bin_high": (pbin, bin_high),
+        "ece": (dpb, ece),
+        "ece_bound": (dpb, bound),
+        "within_bound": (dpb, within),
+        "mean_confidence": (dpb, mean_confidence),
+        "accuracy": (dpb, accuracy),
+        "kl_to_exact": (dpb, kl),
+        "mse_accuracy": (("data", "budget"), (mse_best == truth).mean(axis=-1)),
+        "bin_confidence": (dpbin, bin_confidence),
+        "bin_frequency": (dpbin, bin_frequency),
+        "bin_count": (dpbin, bin_count),
+        "bin_low": (dpbin, bin_low),
+        "bin_high": (dpbin, bin_high),
         "num_episodes": ((), truth.size),
     }
     coords = {
+        "data": list(DATA),
         "predictor": list(PREDICTORS),
         "budget": sizes["budgets"],
         "bin": (np.arange(NUM_BINS) + 0.5) / NUM_BINS,
@@ -363,7 +408,7 @@ def run(
         num_bins=NUM_BINS,
         overconfidence=OVERCONFIDENCE,
         policy="random",
-        prior_tau="moment",
+        target_prior="across_library_prior(tau='moment') (btlt_posterior_mean, MSE)",
         library="four_corner_library(num_tasks=14, samples_per_pair=10000, seed=0)",
         reward_key=reward_key,
         **sizes,
@@ -371,78 +416,87 @@ def run(
     return make_result("calibration", data_vars, checks, settings, coords)
 
 
+_SHOWN = ("generative", "btlt", "btlt_posterior_mean", "trivial_bayes")
+
+
 def plot(result: xr.Dataset) -> dict:
-    """Reliability diagrams with Clopper-Pearson bars, and ECE and top-label confidence by budget."""
+    """Reliability diagrams with Clopper-Pearson bars per data and predictor; ECE and KL to the exact posterior by budget."""
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(PREDICTORS), figsize=(4 * len(PREDICTORS), 4), sharey=True)
-    for ax, name in zip(axes, PREDICTORS):
-        r = result.sel(predictor=name)
-        conf, freq = r.bin_confidence.values, r.bin_frequency.values
-        ax.plot([0, 1], [0, 1], color="grey", linestyle="--", linewidth=1)
-        ax.errorbar(conf, freq, yerr=[freq - r.bin_low.values, r.bin_high.values - freq], fmt="o-", capsize=3)
-        ax.set(
-            title=f"{name}\npooled ECE (mean over budgets) {float(r.ece.mean()):.3g}",
-            xlabel="P(T_i)",
-            xlim=(0, 1),
-            ylim=(0, 1),
-        )
-    axes[0].set_ylabel("frequency of T_i = truth (95 % Clopper-Pearson)")
+    fig, axes = plt.subplots(
+        len(DATA), len(_SHOWN), figsize=(3.6 * len(_SHOWN), 3.6 * len(DATA)), sharex=True, sharey=True
+    )
+    for row, data in zip(axes, DATA):
+        for ax, name in zip(row, _SHOWN):
+            r = result.sel(data=data, predictor=name)
+            conf, freq = r.bin_confidence.values, r.bin_frequency.values
+            ax.plot([0, 1], [0, 1], color="grey", linestyle="--", linewidth=1)
+            ax.errorbar(conf, freq, yerr=[freq - r.bin_low.values, r.bin_high.values - freq], fmt="o-", capsize=3)
+            ax.set(title=f"{data}: {name}\nECE (mean over budgets) {float(r.ece.mean()):.3g}", xlim=(0, 1), ylim=(0, 1))
+        row[0].set_ylabel("frequency of T_i = truth")
+    for ax in axes[-1]:
+        ax.set_xlabel("P(T_i)")
     fig.tight_layout()
 
-    fig2, (ax_ece, ax_top) = plt.subplots(1, 2, figsize=(10, 4))
+    fig2, grid = plt.subplots(len(DATA), 2, figsize=(11, 3.8 * len(DATA)), squeeze=False)
     budgets = result.budget.values
-    for j, name in enumerate(PREDICTORS):
-        r = result.sel(predictor=name)
-        (line,) = ax_ece.plot(budgets, r.ece.values, "o-", label=name)
-        ax_ece.plot(budgets, r.ece_bound.values, ":", color=line.get_color())
-        ax_top.plot(budgets, r.mean_confidence.values - r.accuracy.values, "o-", label=name)
-    ax_ece.set(xscale="log", yscale="log", xlabel="world steps", ylabel="ECE (dotted: consistency bound)")
-    ax_top.axhline(0, color="grey", linewidth=1)
-    ax_top.set(xscale="log", xlabel="world steps", ylabel="mean max P(T_i) - accuracy (> 0: over-confident)")
-    ax_ece.legend(fontsize="small")
+    for (ax_ece, ax_kl), data in zip(grid, DATA):
+        for name in _SHOWN:
+            r = result.sel(data=data, predictor=name)
+            (line,) = ax_ece.plot(budgets, r.ece.values, "o-", label=name)
+            ax_ece.plot(budgets, r.ece_bound.values, ":", color=line.get_color())
+            if name != "generative":
+                ax_kl.plot(budgets, np.maximum(r.kl_to_exact.values, 1e-6), "o-", color=line.get_color(), label=name)
+        ax_ece.set(xscale="log", yscale="log", xlabel="world steps", ylabel="ECE (dotted: consistency bound)", title=data)
+        ax_kl.set(xscale="log", yscale="log", xlabel="world steps", ylabel="mean KL(exact || method), nats", title=data)
+        ax_ece.legend(fontsize="small")
     fig2.tight_layout()
     return {"calibration_reliability": fig, "calibration_by_budget": fig2}
 
 
 def describe(result: xr.Dataset) -> str:
-    """Where each method is over- or under-confident, in plain words."""
+    """Where each method is over- or under-confident, and how far from the exact posterior, in plain words."""
     settings = result_settings(result)
     lines = []
-    for name in ("btlt", "trivial_bayes", "btlt_synthetic"):
-        r = result.sel(predictor=name)
-        gaps = r.mean_confidence.values - r.accuracy.values
-        se = np.sqrt(
-            np.maximum(r.accuracy.values * (1 - r.accuracy.values), 1e-12) / float(result.num_episodes)
-        )
-        words = [
-            f"{b} steps: {'over' if g > 2 * s else 'under' if g < -2 * s else 'neither over- nor under'}-confident "
-            f"(mean top probability {c:.2f} vs accuracy {a:.2f}; ECE {e:.3g}, bound {u:.3g})"
-            for b, g, s, c, a, e, u in zip(
-                result.budget.values,
-                gaps,
-                se,
-                r.mean_confidence.values,
-                r.accuracy.values,
-                r.ece.values,
-                r.ece_bound.values,
+    for data in DATA:
+        for name in _SHOWN:
+            r = result.sel(data=data, predictor=name)
+            gaps = r.mean_confidence.values - r.accuracy.values
+            se = np.sqrt(
+                np.maximum(r.accuracy.values * (1 - r.accuracy.values), 1e-12) / float(result.num_episodes)
             )
-        ]
-        calibrated = (
-            "within its consistency bound at every budget"
-            if bool(r.within_bound.all())
-            else (
-                "outside its consistency bound at "
-                + ", ".join(str(b) for b in r.budget.values[~r.within_bound.values])
-                + " steps"
+            words = [
+                f"{b} steps: {'over' if g > 2 * s else 'under' if g < -2 * s else 'neither over- nor under'}-confident "
+                f"(mean top probability {c:.2f} vs accuracy {a:.2f}; ECE {e:.3g}, bound {u:.3g}; KL {k:.3g})"
+                for b, g, s, c, a, e, u, k in zip(
+                    result.budget.values,
+                    gaps,
+                    se,
+                    r.mean_confidence.values,
+                    r.accuracy.values,
+                    r.ece.values,
+                    r.ece_bound.values,
+                    r.kl_to_exact.values,
+                )
+            ]
+            calibrated = (
+                "within its consistency bound at every budget"
+                if bool(r.within_bound.all())
+                else (
+                    "outside its consistency bound at "
+                    + ", ".join(str(b) for b in r.budget.values[~r.within_bound.values])
+                    + " steps"
+                )
             )
-        )
-        lines.append(f"{name} is {calibrated}; " + "; ".join(words) + ".")
-    mse = ", ".join(f"{b}: {a:.2f}" for b, a in zip(result.budget.values, result.mse_accuracy.values))
+            lines.append(f"On {data} data, {name} is {calibrated}; " + "; ".join(words) + ".")
+    mse = "; ".join(
+        f"{data}: " + ", ".join(f"{b}: {a:.2f}" for b, a in zip(result.budget.values, result.mse_accuracy.sel(data=data).values))
+        for data in DATA
+    )
     return (
-        f"Four-corner library, slip {settings['slip']}, random exploration, {int(result.num_episodes)} episodes "
-        f"per budget. "
+        f"Four-corner library, slip {settings['slip']}, {settings['reward_key']} keys, random exploration, "
+        f"{int(result.num_episodes)} episodes per budget; KL is to the exact posterior of the generative model. "
         + " ".join(lines)
         + f" MSE gives no probability; its argmin accuracy by budget is {mse}."
     )

@@ -70,7 +70,7 @@ __all__ = [
     "run_conjugacy",
 ]
 
-TITLE = "Conjugacy: closed forms against MCMC (NUTS, DiscreteHMCGibbs)"
+TITLE = "Conjugacy: closed forms against NumPyro (NUTS, DiscreteHMCGibbs, enumeration)"
 
 #: MCMC sizes per report profile (the suite contract of btlt_ppl.report).
 SIZES = {

@@ -10,7 +10,8 @@ Three methods, each with one level :math:`c` swept over :data:`LEVELS`:
 - ``bayes``: :math:`P(T_{n+1} \mid \mathrm{data}) > c`
   (:meth:`~btlt_ppl.localize.Localizer.prob_novel`).
 
-**Grid world** (four-corner suite, random exploration, pair-keyed): run
+**Grid world** (four-corner suite, random exploration, under both keyings
+of :mod:`btlt_ppl.keys` side by side along ``reward_key``): run
 ``j`` targets library task ``j mod n``; the same actions and reward noise
 (common random numbers) are fed once as the library task (**in library**:
 any flag is a false novelty) and once as that task with every goal mean
@@ -23,9 +24,9 @@ curve.
 
 **On their own models** (gated): the type-I error of the corrected tests at
 :math:`c = 0.95` on null targets drawn from a library task's normal reward
-laws at ``null_count`` rewards per pair, with a vanishing prior (exact
-Student-t :math:`p`), tested against the true task, at or below 5 % by a
-one-sided binomial bound; and the reliability of :math:`P(T_{n+1})` on
+laws at ``null_count`` rewards per pair, tested against the true task with a
+vanishing target prior (the target's own variance estimate, a near-classical
+Student-t :math:`p`), at or below 5 % by a one-sided binomial bound; and the reliability of :math:`P(T_{n+1})` on
 targets drawn from its own generative model (a library task or, with
 probability :math:`1/(n+1)`, a new task from :func:`~btlt_ppl.localize.novel_task_prior`)
 at the per-pair counts of the first ``calibration_steps`` of a grid-world run.
@@ -48,8 +49,9 @@ from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from scipy import stats
 
+from btlt_ppl.keys import REWARD_KEYS, key_index
 from btlt_ppl.localize import novel_task_prior, novelty_posterior, novelty_test
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance, posterior
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance
 from btlt_ppl.priors import subjective_prior
 from btlt_ppl.rollout import make_localizer
 
@@ -88,59 +90,74 @@ SIZES = {
 _KEY_TAG = 13
 
 
-def _settings_stack(localizer):
-    """``paper_z`` then ``bonferroni`` localizers, one per level, stacked for ``vmap``."""
+def _settings_stacks(localizer):
+    """``paper_z`` and ``bonferroni`` localizers, each with one setting per level stacked for ``vmap``.
+
+    The correction is a static choice of a localizer, so the two tests are two
+    localizers; within each only the level's field varies.
+    """
     level = 1 - jnp.asarray(LEVELS)
-    z = localizer._replace(critical_value=norm.ppf(1 - level / 2))
-    # Bonferroni ignores critical_value (pair_level > 0 selects the t-test).
-    bonf = localizer._replace(pair_level=level / localizer.num_pairs)
-    stack = lambda a, b: jnp.concatenate([jnp.broadcast_to(a, level.shape), jnp.broadcast_to(b, level.shape)])  # noqa: E731
-    return localizer._replace(
-        critical_value=stack(z.critical_value, localizer.critical_value),
-        pair_level=stack(jnp.zeros_like(level), bonf.pair_level),
+    z = localizer.replace(critical_value=norm.ppf(1 - level / 2))
+    bonferroni = localizer.replace(correction="bonferroni", pair_level=level / localizer.num_pairs)
+    axes = jax.tree.map(lambda _: None, localizer)
+    return (
+        (z, axes.replace(critical_value=0)),
+        (bonferroni, axes.replace(correction="bonferroni", pair_level=0)),
     )
 
 
 @partial(jax.jit, static_argnames=("world", "num_steps"))
-def _flags(keys, params, localizer, world, num_steps):
-    """Flags ``[method, level, run, step]`` for the runs of ``params``."""
+def _trajectories(keys, params, localizer, world, num_steps):
     rec = explore(keys, params, localizer, world, num_steps)
-    settings = _settings_stack(localizer)
-    # Only the two test fields differ between the settings.
-    axes = jax.tree.map(lambda _: None, localizer)._replace(critical_value=0, pair_level=0)
-    num_settings = settings.critical_value.shape[0]
+    return rec.pair, rec.outcome, rec.reward
 
-    def one_run(pairs, rewards):
-        def body(state, xs):
-            state = jax.vmap(lambda loc, st: loc.update(st, *xs), in_axes=(axes, 0))(settings, state)
-            is_novel = jax.vmap(lambda loc, st: loc.is_novel(st), in_axes=(axes, 0))(settings, state)
-            return state, (is_novel, localizer.prob_novel(jax.tree.map(lambda x: x[0], state)))
 
-        init = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_settings, *x.shape)), localizer.init())
-        _, (tests, prob_novel) = jax.lax.scan(body, init, (pairs, rewards))
+@jax.jit
+def _flags(localizer, keys, rewards):
+    """Flags ``[method, level, run, step]`` of the runs with reward keys ``keys`` and ``rewards`` ``[run, step]``."""
+    stacks = _settings_stacks(localizer)
+    num_levels = len(LEVELS)
+
+    def one_run(run_keys, run_rewards):
+        def body(states, xs):
+            new_states, flags = [], []
+            for (settings, axes), state in zip(stacks, states):
+                state = jax.vmap(lambda loc, st: loc.update(st, *xs), in_axes=(axes, 0))(settings, state)
+                flags.append(jax.vmap(lambda loc, st: loc.is_novel(st), in_axes=(axes, 0))(settings, state))
+                new_states.append(state)
+            prob_novel = localizer.prob_novel(jax.tree.map(lambda x: x[0], new_states[0]))
+            return new_states, (jnp.concatenate(flags), prob_novel)
+
+        init = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_levels, *x.shape)), localizer.init())
+        _, (tests, prob_novel) = jax.lax.scan(body, [init, init], (run_keys, run_rewards))
         bayes = prob_novel[:, None] > jnp.asarray(LEVELS)
         return jnp.concatenate([tests, bayes], axis=1).T  # [method * level, step]
 
-    flags = jax.vmap(one_run)(rec.pair, rec.reward)
-    n = len(LEVELS)
-    return flags.reshape(flags.shape[0], len(METHODS), n, num_steps).transpose(1, 2, 0, 3), rec.pair
+    flags = jax.vmap(one_run)(keys, rewards)
+    return flags.reshape(flags.shape[0], len(METHODS), num_levels, -1).transpose(1, 2, 0, 3)
 
 
 def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dict:
-    """Rejection rates of the tests of a null target against its own library task 0."""
+    """Rejection rates of the tests of a null target against its own library task 0.
+
+    Null targets have ``count`` normal rewards per pair from task 0's reward law;
+    the tests compare their sample means with task 0's means.
+    """
     task = NormalGamma(*(x[0] for x in library))
     shape = task.theta.shape
     sd = jnp.sqrt(expected_variance(task))
     key_mean, key_m2 = jax.random.split(key)
     mean = task.theta + sd / np.sqrt(count) * jax.random.normal(key_mean, (num_reps, *shape))
     m2 = sd**2 * jax.random.chisquare(key_m2, count - 1, (num_reps, *shape))
-    # A vanishing prior: the target's t_{2 alpha_k} is the frequentist t of count - 1 df.
-    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=shape)
     counts = jnp.full(shape, float(count))
+    # A vanishing target prior: the target's variance estimate is its own
+    # (m2/(n - 2)) and the corrected tests' t has n degrees of freedom, close
+    # to the classical t of n - 1.
+    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=shape)
 
     def reject(mean, m2, correction):
-        target = posterior(prior, RewardStats(counts, mean, m2))
-        return novelty_test(task, target, counts, NOMINAL, 7, correction).is_novel
+        stats = RewardStats(counts, mean, m2)
+        return novelty_test(task, stats, NOMINAL, 7, correction, target_prior=prior).is_novel
 
     return {
         c: float(jnp.mean(jax.vmap(lambda a, b: reject(a, b, c))(mean, m2)))
@@ -163,7 +180,7 @@ def _calibration(library: NormalGamma, key, num_reps: int, count):
     mean = chosen.theta + jnp.sqrt(scale2) * jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
 
     def prob_novel(m):
-        return novelty_posterior(library, novel_prior, NormalGamma(m, 1.0, 2.0, 1.0), count)[-1]
+        return novelty_posterior(library, novel_prior, RewardStats(count, m, jnp.zeros_like(m)))[-1]
 
     return np.asarray(jax.lax.map(prob_novel, mean, batch_size=256)), np.asarray(truth == num_tasks)
 
@@ -222,7 +239,10 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     """
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     _check_count("seed", seed, 0)
-    library = four_corner_library(**{k: sizes[k] for k in LIBRARY_SIZES}, seed=0)
+    libraries = {
+        k: four_corner_library(**{n: sizes[n] for n in LIBRARY_SIZES}, seed=0, reward_key=k) for k in REWARD_KEYS
+    }
+    library = libraries["pair"]
     num_runs = library.num_tasks * sizes["runs_per_task"]
     targets = np.arange(num_runs) % library.num_tasks
     key = jax.random.fold_in(jax.random.key(seed), _KEY_TAG)
@@ -230,12 +250,19 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     params = target_params(library, targets)
     shifted = params._replace(goal_mean=params.goal_mean + sizes["shift_sd"] * params.goal_std)
     localizer = make_localizer(library)
+    # Random exploration ignores the localizer: each case is explored once and
+    # replayed under both keyings, which then see identical rewards.
     flags, pairs = {}, None
     for case, p in zip(CASES, (params, shifted)):
-        f, pairs = _flags(keys, p, localizer, library.world, sizes["num_steps"])
-        flags[case] = np.asarray(f)  # [method, level, run, step]
+        pairs, outcomes, rewards = _trajectories(keys, p, localizer, library.world, sizes["num_steps"])
+        flags[case] = np.stack(
+            [
+                np.asarray(_flags(make_localizer(lib), key_index(lib.world, k, pairs, outcomes), rewards))
+                for k, lib in libraries.items()
+            ]
+        )  # [reward_key, method, level, run, step]
     steps = curve_steps(sizes["num_steps"], sizes["num_curve_points"])
-    flagged = np.stack([flags[c] for c in CASES])  # [case, method, level, run, step]
+    flagged = np.stack([flags[c] for c in CASES], axis=1)  # [reward_key, case, method, level, run, step]
     ever = np.logical_or.accumulate(flagged, axis=-1)
     first = np.where(ever[..., -1], np.argmax(flagged, axis=-1) + 1.0, np.nan)
 
@@ -247,13 +274,14 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     p_novel, hit = _calibration(post, jax.random.fold_in(key, 2), sizes["calibration_reps"], jnp.asarray(count))
     table = _reliability(p_novel, hit)
 
-    grid = ("case", "technique", "level")
+    grid = ("reward_key", "case", "technique", "level")
+    run_axis = len(grid)
     data_vars = {
-        "flag_rate_curve": (grid + ("curve_step",), flagged[..., steps - 1].mean(3)),
-        "ever_flagged_curve": (grid + ("curve_step",), ever[..., steps - 1].mean(3)),
-        "ever_flagged": (grid, ever[..., -1].mean(3)),
+        "flag_rate_curve": (grid + ("curve_step",), flagged[..., steps - 1].mean(run_axis)),
+        "ever_flagged_curve": (grid + ("curve_step",), ever[..., steps - 1].mean(run_axis)),
+        "ever_flagged": (grid, ever[..., -1].mean(run_axis)),
         "first_flag": (grid + ("run",), first),
-        "median_first_flag": (grid, np.median(np.nan_to_num(first, nan=np.inf), axis=3)),
+        "median_first_flag": (grid, np.median(np.nan_to_num(first, nan=np.inf), axis=run_axis)),
         "type_one_error": (("correction",), np.array(list(rates.values()))),
         "reliability_count": (("prob_bin",), table[:, 0]),
         "reliability_predicted": (("prob_bin",), table[:, 1]),
@@ -263,47 +291,50 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         "calibration_is_novel": (("calibration_rep",), hit),
     }
     coords = {
-        "case": list(CASES), "technique": list(METHODS), "level": list(LEVELS), "curve_step": steps,
+        "reward_key": list(REWARD_KEYS), "case": list(CASES), "technique": list(METHODS), "level": list(LEVELS), "curve_step": steps,
         "run": np.arange(num_runs), "correction": list(rates),
         "prob_bin": [f"<{b}" for b in RELIABILITY_BINS] + [f">={RELIABILITY_BINS[-1]}"],
     }
     bound = stats.binom.ppf(BOUND_QUANTILE, sizes["null_reps"], 1 - NOMINAL) / sizes["null_reps"]
-    false_ever = ever[0, :, :, :, -1].mean(-1)  # [method, level]
+    false_ever = ever[0, 0, :, :, :, -1].mean(-1)  # pair keys, in library: [method, level]
     checks = {
         "bonferroni_type_one_error_at_most_nominal": rates["bonferroni"] <= bound,
         "holm_type_one_error_at_most_nominal": rates["holm"] <= bound,
         "uncorrected_type_one_error_exceeds_nominal": rates["none"] > bound,
         "bayes_novelty_posterior_reliable": _reliable(table),
-        "flags_non_increasing_in_level": bool(np.all(flagged[:, :, 1:] <= flagged[:, :, :-1])),
+        "flags_non_increasing_in_level": bool(np.all(flagged[:, :, :, 1:] <= flagged[:, :, :, :-1])),
         "paper_z_loosest_flags_more_library_runs_than_bonferroni": bool(false_ever[0, 0] >= false_ever[1, 2]),
     }
     settings = dict(profile=profile, seed=seed, policy="random", novelty_min_samples=7,
-                    target_prior="across_library_prior(tau='moment')", reward_key="pair",
+                    target_prior="across_library_prior(tau='moment')", reward_keys=list(REWARD_KEYS),
                     bound_quantile=BOUND_QUANTILE, num_runs=num_runs, **sizes)
     return make_result("novelty", data_vars, {k: bool(v) for k, v in checks.items()}, settings, coords)
 
 
 def plot(result: xr.Dataset) -> dict[str, Figure]:
     """Rates over time at c = 0.95, the trade-off curves and the reliability diagram, from a (saved) result."""
-    over_time = Figure(figsize=(12, 4.5), layout="constrained")
+    keys = [str(k) for k in result.reward_key.values]
+    over_time = Figure(figsize=(12, 4.2 * len(keys)), layout="constrained")
     steps = result.curve_step.values
-    for ax, case, label in zip(over_time.subplots(1, 2, sharey=True), CASES, ("false novelty", "detection")):
+    for row, reward_key in zip(over_time.subplots(len(keys), 2, sharey=True, squeeze=False), keys):
+        for ax, case, label in zip(row, CASES, ("false novelty", "detection")):
+            one = result.sel(reward_key=reward_key, case=case, level=NOMINAL)
+            for m in METHODS:
+                ax.plot(steps, one.flag_rate_curve.sel(technique=m), label=f"{m} (now)")
+                ax.plot(steps, one.ever_flagged_curve.sel(technique=m), ls=":", label=f"{m} (ever)")
+            ax.set(xscale="log", ylim=(-0.02, 1.02), xlabel="world steps", ylabel=f"{label} rate",
+                   title=f"{reward_key}-keyed, {case.replace('_', ' ')} targets, level {NOMINAL}")
+            ax.legend(fontsize="small")
+    trade = Figure(figsize=(6 * len(keys), 5), layout="constrained")
+    for ax, reward_key in zip(np.atleast_1d(trade.subplots(1, len(keys))), keys):
+        one = result.sel(reward_key=reward_key)
         for m in METHODS:
-            ax.plot(steps, result.flag_rate_curve.sel(case=case, technique=m, level=NOMINAL), label=f"{m} (now)")
-            ax.plot(steps, result.ever_flagged_curve.sel(case=case, technique=m, level=NOMINAL), ls=":",
-                    label=f"{m} (ever)")
-        ax.set(xscale="log", ylim=(-0.02, 1.02), xlabel="world steps", ylabel=f"{label} rate",
-               title=f"{case.replace('_', ' ')} targets, level {NOMINAL}")
-        ax.legend(fontsize="small")
-    trade = Figure(figsize=(6, 5), layout="constrained")
-    ax = trade.subplots()
-    for m in METHODS:
-        ax.plot(result.ever_flagged.sel(case="in_library", technique=m),
-                result.ever_flagged.sel(case="novel", technique=m), "o-", label=m)
-    ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
-    ax.set(xlabel="false novelty (library runs ever flagged)", ylabel="detection (novel runs ever flagged)",
-           title="trade-off over the levels", xlim=(-0.02, 1.02), ylim=(-0.02, 1.02))
-    ax.legend()
+            ax.plot(one.ever_flagged.sel(case="in_library", technique=m),
+                    one.ever_flagged.sel(case="novel", technique=m), "o-", label=m)
+        ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
+        ax.set(xlabel="false novelty (library runs ever flagged)", ylabel="detection (novel runs ever flagged)",
+               title=f"{reward_key}-keyed: trade-off over the levels", xlim=(-0.02, 1.02), ylim=(-0.02, 1.02))
+        ax.legend()
     reliability = Figure(figsize=(5, 5), layout="constrained")
     ax = reliability.subplots()
     ok = result.reliability_count.values > 0
@@ -316,24 +347,33 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
 def describe(result: xr.Dataset) -> str:
     """A short paragraph of what the numbers show."""
     s = result_settings(result)
-    at = result.sel(level=NOMINAL)
-    rows = ", ".join(
-        f"{m}: false novelty {float(at.ever_flagged.sel(case='in_library', technique=m)):.0%}, detection "
-        f"{float(at.ever_flagged.sel(case='novel', technique=m)):.0%} (median first flag "
-        f"{float(at.median_first_flag.sel(case='novel', technique=m)):.0f} steps)"
-        for m in METHODS
-    )
-    gap = (result.ever_flagged.sel(case="novel") - result.ever_flagged.sel(case="in_library")).max("level")
-    best = str(gap.idxmax("technique").values)
+    parts = []
+    for reward_key in result.reward_key.values:
+        at = result.sel(level=NOMINAL, reward_key=reward_key)
+        rows = ", ".join(
+            f"{m}: false novelty {float(at.ever_flagged.sel(case='in_library', technique=m)):.0%}, detection "
+            f"{float(at.ever_flagged.sel(case='novel', technique=m)):.0%} (median first flag "
+            f"{float(at.median_first_flag.sel(case='novel', technique=m)):.0f} steps)"
+            for m in METHODS
+        )
+        one = result.sel(reward_key=reward_key)
+        gap = (one.ever_flagged.sel(case="novel") - one.ever_flagged.sel(case="in_library")).max("level")
+        parts.append(
+            f"{reward_key}-keyed at level {NOMINAL}: {rows}; best detection minus false novelty over the "
+            f"levels: {str(gap.idxmax('technique').values)} ({float(gap.max()):.0%})."
+        )
+    at = result.sel(level=NOMINAL, reward_key="pair")
     t1 = result.type_one_error
     return (
         f"<p>{s['num_runs']} random-exploration runs of {s['num_steps']:,} steps at slip {s['slip']:g}; novel "
-        f"targets have every goal mean raised by {s['shift_sd']:g} goal sd. At level {NOMINAL}: {rows}. "
-        f"Best detection minus false novelty over the levels: {best} ({float(gap.max()):.0%}). "
+        f"targets have every goal mean raised by {s['shift_sd']:g} goal sd. " + " ".join(parts) + " "
         f"On null targets of the model at one time the type-I error is {float(t1.sel(correction='none')):.3f} "
         f"uncorrected, {float(t1.sel(correction='bonferroni')):.3f} Bonferroni, {float(t1.sel(correction='holm')):.3f} "
-        f"Holm (nominal {1 - NOMINAL:.2f}). Repeated at every step of the grid-world runs, the paper's test "
-        f"falsely flags {float(at.ever_flagged.sel(case='in_library', technique='paper_z')):.0%} of library runs "
-        f"at least once, the running Bonferroni "
-        f"{float(at.ever_flagged.sel(case='in_library', technique='bonferroni')):.0%}.</p>"
+        f"Holm (nominal {1 - NOMINAL:.2f}). Repeated at every step of the pair-keyed grid-world runs, the "
+        f"paper's test falsely flags {float(at.ever_flagged.sel(case='in_library', technique='paper_z')):.0%} "
+        f"of library runs at least once, the running Bonferroni "
+        f"{float(at.ever_flagged.sel(case='in_library', technique='bonferroni')):.0%}. With pair keys under "
+        "slip, a mixture pair seen a few times with a rare slip reward is many standard deviations from every "
+        "library task's t-law of its mean, and the novel task, whose per-pair variance is less well known, "
+        "explains it better; keyed by transition there are no mixtures.</p>"
     )

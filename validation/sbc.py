@@ -28,11 +28,12 @@ case                           sampler                                          
                                :math:`\beta'` (negative control)
 ``nuts``                       NUTS on :func:`btlt_ppl.models.normal_gamma.     M, lambda
                                normal_gamma_model`, thinned
-``task_identity``              categorical draws from the BTLT task posterior   T
-                               given target means drawn from the model it
-                               assumes (:func:`sample_target_means`)
-``task_identity_misspecified``  the same posterior computed as if each pair     T
-                               had ``OVERCONFIDENCE`` times its samples
+``task_identity``              categorical draws from the exact posterior of    T
+                               the generative task-identity model
+                               (:func:`~btlt_ppl.localize.generative_log_likelihood`)
+                               given rewards simulated from that model
+``task_identity_misspecified``  the same posterior computed as if each key      T
+                               had ``OVERCONFIDENCE`` times its rewards
                                (negative control)
 =============================  ===============================================  ==========
 
@@ -72,9 +73,9 @@ from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
 from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
-from btlt_ppl.localize import btlt_log_likelihood, log_task_posterior
+from btlt_ppl.localize import generative_log_likelihood, log_task_posterior
 from btlt_ppl.models.normal_gamma import sample_nuts
-from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats, sample_reward_stats
 from btlt_ppl.validation._libraries import four_corner_library
 from btlt_ppl.validation._result import make_result, result_settings
 from btlt_ppl.validation._sizes import resolve_sizes
@@ -90,7 +91,6 @@ __all__ = [
     "plot",
     "posterior_without_shrinkage",
     "run",
-    "sample_target_means",
 ]
 
 TITLE = "Simulation-based calibration: exact, NUTS and task-identity posteriors"
@@ -102,8 +102,8 @@ PRIOR = NormalGamma(0.0, 1.0, 3.0, 2.0)
 #: False-alarm rate of the uniformity test per quantity.
 LEVEL = 1e-3
 
-#: The task-identity negative control scores each pair as if it had this many
-#: times its samples: a posterior over-confident by a factor 2 in scale.
+#: The task-identity negative control scores each key as if it had this many
+#: times its rewards: a posterior over-confident by a factor 2 in scale.
 OVERCONFIDENCE = 4.0
 
 #: Simultaneous coverage of the plotted PIT-ECDF band and the simulations behind it.
@@ -225,60 +225,34 @@ def _nuts_ranks(keys, prior, num_obs, num_draws, num_warmup, thin):
     return jax.vmap(one)(keys)
 
 
-def sample_target_means(key, library: NormalGamma, task, count):
-    r"""Target per-pair means from the generative model that BTLT assumes (SPEC section 3).
-
-    .. math::
-
-        \theta_{k,p} \mid T = i \sim t_{2\alpha_{ip}}\!\left(\theta_{ip},\
-        \sqrt{\beta_{ip} / (\alpha_{ip} n_p)}\right),
-
-    the law of the mean of :math:`n_p` rewards of task :math:`i` with its
-    precision integrated out. Unvisited pairs (:math:`n_p = 0`) get a draw as
-    if :math:`n_p = 1`; BTLT ignores them.
-
-    Parameters
-    ----------
-    key : jax.random key
-    library : NormalGamma
-        ``[n_tasks, *pair_shape]`` library posteriors.
-    task : int array
-        :math:`i`, the true task.
-    count : array
-        :math:`n_p`, broadcasting to ``pair_shape``.
-
-    Returns
-    -------
-    array
-        ``pair_shape`` target means :math:`\theta_{k,p}`.
-    """
-    theta, _, alpha, beta = (jnp.asarray(x)[task] for x in library)
-    n = jnp.maximum(count, 1)
-    return theta + jnp.sqrt(beta / (alpha * n)) * jax.random.t(key, 2 * alpha, jnp.shape(theta))
-
-
-def _as_target(target_mean) -> NormalGamma:
-    """A target whose :math:`E[M_k]` is ``target_mean``; BTLT reads only ``theta``."""
-    ones = jnp.ones_like(target_mean)
-    return NormalGamma(target_mean, ones, ones, ones)
-
-
 @partial(jax.jit, static_argnames=("num_visits", "num_draws", "batch_size"))
 def _task_ranks(keys, library, count_scale, num_visits, num_draws, batch_size):
+    r"""Ranks of the true task among draws from the generative posterior, one replication per key.
+
+    Each replication draws :math:`T` uniformly, ``num_visits`` visits uniformly
+    over the keys, and for every visited key :math:`(M, \lambda)` from task
+    :math:`T`'s library posterior and the statistics of its rewards
+    (:func:`~btlt_ppl.normal_gamma.sample_reward_stats`): the generative
+    task-identity model of SPEC section 6. The posterior is
+    :func:`~btlt_ppl.localize.generative_log_likelihood` of the statistics, or,
+    for the negative control, of the statistics scaled as if every key had
+    ``count_scale`` times its rewards with the same mean and spread.
+    """
     num_tasks, num_pairs = library.theta.shape
     log_prior = jnp.zeros(num_tasks, library.theta.dtype)
 
     def one(key):
-        key_task, key_visit, key_mean, key_draw, key_tie = jax.random.split(key, 5)
+        key_task, key_visit, key_stats, key_draw, key_tie = jax.random.split(key, 5)
         task = jax.random.categorical(key_task, log_prior)
-        # Only visited pairs enter the likelihood, so the replication works on
+        # Only visited keys enter the likelihood, so the replication works on
         # the (at most num_visits) distinct ones; padding entries get count 0.
         visits = jax.random.randint(key_visit, (num_visits,), 0, num_pairs)
         pairs, count = jnp.unique(visits, return_counts=True, size=num_visits, fill_value=-1)
         count = jnp.where(pairs >= 0, count, 0).astype(library.theta.dtype)
         visited = NormalGamma(*(x[:, jnp.maximum(pairs, 0)] for x in library))
-        means = sample_target_means(key_mean, visited, task, count)
-        log_lik = btlt_log_likelihood(visited, _as_target(means), count * count_scale)
+        _, _, stats = sample_reward_stats(key_stats, NormalGamma(*(x[task] for x in visited)), count)
+        scored = RewardStats(stats.count * count_scale, stats.mean, stats.m2 * count_scale)
+        log_lik = generative_log_likelihood(visited, scored)
         draws = jax.random.categorical(key_draw, log_task_posterior(log_lik, log_prior), shape=(num_draws,))
         ties = jnp.sum(draws == task)
         return (jnp.sum(draws < task) + jax.random.randint(key_tie, (), 0, ties + 1))[None]
@@ -518,7 +492,8 @@ def describe(result: xr.DataTree) -> str:
         f"Ranks of the true value among L = {settings['num_draws']} posterior draws, as randomised PIT, "
         f"tested for uniformity with ArviZ's pot_c at level {settings['level']}: "
         + "; ".join(parts)
-        + f". {verdict}. The correct posteriors (exact, NUTS, BTLT task identity under its own "
-        "generative model) should be uniform; the posterior without the shrinkage term and the "
-        f"task posterior with {settings['overconfidence']:g}x the samples must be flagged."
+        + f". {verdict}. The correct posteriors (exact, NUTS, and the exact task posterior of the "
+        "generative task-identity model on rewards simulated from it) should be uniform; the "
+        "posterior without the shrinkage term and the task posterior with "
+        f"{settings['overconfidence']:g}x the rewards must be flagged."
     )

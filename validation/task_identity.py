@@ -1,32 +1,42 @@
-r"""Exact-versus-MCMC check of the task-identity posterior (SPEC sections 3 and 6).
+r"""The generative task-identity posterior against NumPyro: exact enumeration and MCMC (SPEC section 6).
 
-Three cases, each a labelled result over the dimension ``task``:
+The closed form under test is :func:`btlt_ppl.localize.generative_log_likelihood`
+(a normal-gamma normalising-constant ratio per key) and its
+:func:`~btlt_ppl.localize.task_posterior`. Three cases, each a labelled
+result over the dimension ``task``:
 
-===================  =========================================  ==============================
-case                 model and sampler                          exact answer
-===================  =========================================  ==============================
-``marginal_gibbs``   :func:`task_identity_model`,               ``task_posterior(btlt_log_likelihood)``
-                     ``DiscreteHMCGibbs``; estimate: the mean
-                     of the indicator :math:`[T = i]`
-``joint_nuts``       :func:`task_identity_joint_enumerated_model`,  ``task_posterior(joint_log_likelihood)``
-                     NUTS with the task summed out; estimate:
-                     the mean of :math:`P(T = i \mid \mu)`
-``joint_gibbs``      :func:`task_identity_joint_model`,         the same
-                     ``DiscreteHMCGibbs`` (NUTS for :math:`\mu`)
-===================  =========================================  ==============================
+===============  ==================================================  ===================================
+case             NumPyro program and inference                       estimate
+===============  ==================================================  ===================================
+``enumeration``  :func:`task_identity_marginal_model`, the task       :math:`P(T = i \mid r)` and
+                 summed out by ``funsor`` (exact)                    :math:`\log p(r)`, to 1e-8
+``nuts``         :func:`task_identity_model`, NUTS over              the mean of the Rao-Blackwellised
+                 :math:`(M, \lambda)` with :math:`T` enumerated       :math:`P(T = i \mid M, \lambda)`
+``gibbs``        :func:`task_identity_model`, ``DiscreteHMCGibbs``   the mean of the indicator
+                 over :math:`(T, M, \lambda)`                         :math:`[T = i]`
+===============  ==================================================  ===================================
 
+The enumeration case is exact: NumPyro multiplies Student-t predictives
+reward by reward and sums the task out, the closed form divides normalising
+constants key by key, and both must agree to ``ENUMERATION_TOL``. The MCMC
+cases compare :math:`\hat p_i` with the exact :math:`p_i` by
 :math:`z = (\hat p_i - p_i)/\mathrm{MCSE}_i` with ArviZ's MCSE, ESS and R-hat
 of the per-draw estimate. Where a task is never (or always) drawn, ArviZ's
-MCSE is 0; the i.i.d. binomial error :math:`\sqrt{p_i(1 - p_i)/N}` at the exact
-probability then stands in, a lower bound on any chain's error.
+MCSE is 0; the i.i.d. binomial error :math:`\sqrt{p_i(1 - p_i)/N}` at the
+exact probability then stands in, a lower bound on any chain's error.
 
-The scenario (:func:`scenario`): 4 tasks, 6 pairs, library means
-:math:`0.4 i` plus :math:`\mathcal N(0, 0.2^2)` noise, :math:`E[S^2] \approx 1`,
-and a target drawn from task 1 with 0-3 rewards per pair, so that every task
-keeps a probability of a few per cent or more and every indicator mixes.
+The scenario (:func:`scenario`): 4 tasks, 6 keys, library means
+:math:`0.3 i` plus :math:`\mathcal N(0, 0.2^2)` noise, weak laws
+(:math:`\tau = 2, \alpha = 3, \beta = 2`, so :math:`E[S^2] = 1` and the tasks'
+laws of :math:`(M, \lambda)` overlap and the chains move between tasks), and
+0-3 rewards per key at task 1's means plus the normal quantiles
+:math:`\Phi^{-1}((j + 1/2)/n)`. Fixed rewards keep every task's probability
+above a few per cent for any seed (measured: at least 0.04 over seeds 0-19),
+where a rare task's Rao-Blackwellised estimate would be too skewed for its
+MCSE to describe.
 
 False alarms on a correct posterior: :math:`|z| \le 4` fails with probability
-:math:`6.3\times10^{-5}` per task, so about 0.08 % for the 12 of a run.
+:math:`6.3\times10^{-5}` per task, so about 0.05 % for the 8 of a run.
 """
 
 from __future__ import annotations
@@ -37,115 +47,175 @@ import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro.distributions as dist
 import xarray as xr
 from btlt_ppl.models.task_identity import (
-    joint_log_likelihood,
     sample_task_identity,
-    task_identity_joint_enumerated_model,
-    task_identity_joint_model,
+    task_identity_marginal_model,
     task_identity_model,
 )
 from btlt_ppl.validation._result import make_result
+from jax.scipy.special import logsumexp
+from numpyro.contrib.funsor import config_enumerate, enum
+from numpyro.contrib.funsor import log_density as enumerated_log_density
+from numpyro.infer.util import log_density
+from scipy import stats
 
-from btlt_ppl.localize import btlt_log_likelihood, task_posterior
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats
-from btlt_ppl.priors import across_library_prior
+from btlt_ppl.localize import generative_log_likelihood, log_task_posterior
+from btlt_ppl.normal_gamma import NormalGamma, RewardStats
 
-__all__ = ["CASES", "Scenario", "scenario", "task_identity_conjugacy", "task_identity_suite"]
+__all__ = [
+    "CASES",
+    "Scenario",
+    "enumerated_log_posterior",
+    "scenario",
+    "task_identity_conjugacy",
+    "task_identity_suite",
+]
 
-CASES = ("marginal_gibbs", "joint_nuts", "joint_gibbs")
-NUM_TASKS, NUM_PAIRS, TRUE_TASK = 4, 6, 1
-#: Rewards per pair of the target; the 0 exercises the masking of unvisited pairs.
+CASES = ("enumeration", "nuts", "gibbs")
+NUM_TASKS, NUM_KEYS, TRUE_TASK = 4, 6, 1
+#: Rewards per key of the target; the 0 exercises an unvisited key.
 COUNTS = np.array([0, 1, 2, 3, 2, 1])
+#: Spacing of the tasks' mean rewards.
+SPACING = 0.3
 
 Z_MAX = 4.0
 R_HAT_MAX = 1.01
 ESS_MIN = 400
+#: The enumeration and the closed form are two float64 computations of a sum
+#: of about ten log densities, each exact to a few ulps: 1e-8 leaves a margin of
+#: about 1e6 over rounding, and any modelling difference is far larger.
+ENUMERATION_TOL = 1e-8
 
 _SAMPLE_DIMS = ("chain", "draw")
 
 
 class Scenario(NamedTuple):
-    r"""A library and a target's data, for both models.
+    r"""A library and a target's rewards, for every case.
 
     Parameters
     ----------
     library : NormalGamma
-        ``[n_tasks, P]``.
-    count : array
-        ``[P]`` target counts.
-    target_mean : array
-        ``[P]`` :math:`E[M_k]` under the across-library prior (marginal model).
-    sample_mean : array
-        ``[P]`` raw sample means (joint model, visited pairs only there).
-    obs_scale : array
-        ``[P]`` :math:`\sigma_p = 1/\sqrt{n_p}`, the noise of a mean of unit-variance rewards.
+        ``[n_tasks, K]``.
+    key_index : array
+        ``[R]`` the key of each reward.
+    reward : array
+        ``[R]`` the rewards.
+    stats : RewardStats
+        ``[K]`` their statistics per key.
     """
 
     library: NormalGamma
-    count: np.ndarray
-    target_mean: np.ndarray
-    sample_mean: np.ndarray
-    obs_scale: np.ndarray
+    key_index: np.ndarray
+    reward: np.ndarray
+    stats: RewardStats
 
 
 def scenario(seed: int = 0) -> Scenario:
-    """The suite's library and target data (module docstring), from ``seed``."""
+    """The suite's library (from ``seed``) and target rewards (module docstring)."""
     rng = np.random.default_rng(seed)
-    shape = (NUM_TASKS, NUM_PAIRS)
-    theta = 0.4 * np.arange(NUM_TASKS)[:, None] + rng.normal(0, 0.2, shape)
-    library = NormalGamma(theta, np.full(shape, 100.0), np.full(shape, 50.0), np.full(shape, 50.0))
-    rewards = [theta[TRUE_TASK, p] + rng.normal(0, 1, n) for p, n in enumerate(COUNTS)]
-    stats = [reward_stats(r) if len(r) else None for r in rewards]
+    shape = (NUM_TASKS, NUM_KEYS)
+    theta = SPACING * np.arange(NUM_TASKS)[:, None] + rng.normal(0, 0.2, shape)
+    library = NormalGamma(theta, np.full(shape, 2.0), np.full(shape, 3.0), np.full(shape, 2.0))
+    key_index = np.repeat(np.arange(NUM_KEYS), COUNTS)
+    spread = np.concatenate([stats.norm.ppf((np.arange(n) + 0.5) / n) for n in COUNTS])
+    reward = theta[TRUE_TASK, key_index] + spread
     count = COUNTS.astype(float)
-    sample_mean = np.array([float(s.mean) if s is not None else 0.0 for s in stats])
-    m2 = np.array([float(s.m2) if s is not None else 0.0 for s in stats])
-    target = posterior(across_library_prior(library), RewardStats(count, sample_mean, m2))
-    return Scenario(
-        library, count, np.asarray(target.theta), sample_mean, 1 / np.sqrt(np.maximum(count, 1))
+    sums = np.bincount(key_index, reward, NUM_KEYS)
+    key_mean = np.where(count > 0, sums / np.maximum(count, 1), 0.0)
+    m2 = np.bincount(key_index, (reward - key_mean[key_index]) ** 2, NUM_KEYS)
+    return Scenario(library, key_index, reward, RewardStats(count, key_mean, m2))
+
+
+def _as_jax(data: Scenario):
+    library = NormalGamma(*(jnp.asarray(x) for x in data.library))
+    return library, jnp.asarray(data.key_index), jnp.asarray(data.reward)
+
+
+def enumerated_log_posterior(library: NormalGamma, key_index, reward, log_prior=None):
+    r"""``(log p(r), [n_tasks] log P(T | r))`` by NumPyro's enumeration of :func:`task_identity_marginal_model`.
+
+    The log evidence is ``numpyro.contrib.funsor.log_density`` with the task
+    summed out; the per-task log joints come from conditioning the task on
+    each value in turn, so the posterior is their log-sum-exp normalisation.
+    """
+    model = enum(config_enumerate(task_identity_marginal_model), first_available_dim=-2)
+    args = (library, key_index, log_prior)
+    log_evidence, _ = enumerated_log_density(model, args, {"reward": reward}, {})
+    per_task = jnp.stack(
+        [
+            log_density(task_identity_marginal_model, args, {"reward": reward}, {"task": jnp.asarray(i)})[0]
+            for i in range(jnp.shape(library.theta)[0])
+        ]
     )
+    return log_evidence, per_task - logsumexp(per_task)
 
 
-def _case_inputs(case: str, data: Scenario, log_likelihood_fn):
-    """``(model, sampler, model kwargs, exact probabilities, per-draw estimate fn)``."""
-    if case == "marginal_gibbs":
-        target = NormalGamma(data.target_mean, 1.0, 2.0, 1.0)
-        exact = task_posterior(log_likelihood_fn(data.library, target, data.count))
-        kwargs = {"library": data.library, "count": data.count, "target_mean": data.target_mean}
-        return task_identity_model, "discrete_hmc_gibbs", kwargs, exact
-    visited = data.count >= 1
-    library = NormalGamma(
-        *(np.broadcast_to(x, data.library.theta.shape)[:, visited] for x in data.library)
-    )
-    kwargs = {
-        "library": library,
-        "count": data.count[visited],
-        "obs_scale": data.obs_scale[visited],
-        "sample_mean": data.sample_mean[visited],
-    }
-    exact = task_posterior(joint_log_likelihood(**kwargs))
-    if case == "joint_nuts":
-        return task_identity_joint_enumerated_model, "nuts", kwargs, exact
-    return task_identity_joint_model, "discrete_hmc_gibbs", kwargs, exact
+def _rao_blackwell(library: NormalGamma, samples: dict) -> np.ndarray:
+    r""":math:`P(T = i \mid M, \lambda) \propto \pi_i \prod_k \mathrm{NG}(M_k, \lambda_k; \theta_{ik}, \tau_{ik}, \alpha_{ik}, \beta_{ik})` per draw, ``[chain, draw, task]``."""
+    precision = samples["precision"][..., None, :]
+    mean = samples["mean"][..., None, :]
+    log_joint = dist.Gamma(library.alpha, library.beta).log_prob(precision) + dist.Normal(
+        library.theta, jax.lax.rsqrt(library.tau * precision)
+    ).log_prob(mean)
+    return np.asarray(jax.nn.softmax(jnp.sum(log_joint, axis=-1), axis=-1))
 
 
-def _per_draw_probabilities(samples: dict) -> np.ndarray:
-    """``[chain, draw, task]``: the Rao-Blackwellised ``task_probs``, else the indicator of ``task``."""
-    if "task_probs" in samples:
-        return np.asarray(samples["task_probs"])
+def _indicators(samples: dict) -> np.ndarray:
     return (np.asarray(samples["task"])[..., None] == np.arange(NUM_TASKS)).astype(float)
 
 
+def _name(fn) -> str:
+    return getattr(fn, "__qualname__", repr(fn))
+
+
+def _settings(case, seed, **sizes) -> dict:
+    return dict(
+        case=case,
+        seed=seed,
+        num_tasks=NUM_TASKS,
+        num_keys=NUM_KEYS,
+        true_task=TRUE_TASK,
+        counts=COUNTS.tolist(),
+        **sizes,
+    )
+
+
+def _enumeration_result(data: Scenario, seed: int, log_likelihood_fn) -> xr.Dataset:
+    library, key_index, reward = _as_jax(data)
+    stats = RewardStats(*(jnp.asarray(x) for x in data.stats))
+    closed = log_likelihood_fn(library, stats)
+    log_prior = jnp.full(NUM_TASKS, -jnp.log(NUM_TASKS))
+    log_evidence, log_post = enumerated_log_posterior(library, key_index, reward)
+    exact_evidence = logsumexp(closed + log_prior)
+    exact_post = log_task_posterior(closed)
+    error = float(max(abs(log_evidence - exact_evidence), np.max(np.abs(log_post - exact_post))))
+    t = ("task",)
+    data_vars = {
+        "exact": (t, np.exp(np.asarray(exact_post))),
+        "estimate": (t, np.exp(np.asarray(log_post))),
+        "log_evidence_exact": ((), float(exact_evidence)),
+        "log_evidence_enumerated": ((), float(log_evidence)),
+        "max_abs_error": ((), error),
+    }
+    checks = {"enumeration_equals_closed_form_to_1e_8": error <= ENUMERATION_TOL}
+    settings = _settings("enumeration", seed, sampler="funsor enumeration", log_likelihood_fn=_name(log_likelihood_fn))
+    return make_result(
+        "conjugacy/task_identity/enumeration", data_vars, checks, settings, {"task": np.arange(NUM_TASKS)}
+    )
+
+
 def task_identity_conjugacy(
-    case: str = "marginal_gibbs",
+    case: str = "nuts",
     *,
     seed: int = 0,
     num_warmup: int = 500,
     num_samples: int = 2000,
     num_chains: int = 2,
-    log_likelihood_fn=btlt_log_likelihood,
+    log_likelihood_fn=generative_log_likelihood,
 ) -> xr.Dataset:
-    """Compare MCMC on one task-identity model with its exact posterior.
+    """Compare NumPyro on the generative task-identity model with the exact posterior.
 
     Parameters
     ----------
@@ -154,17 +224,19 @@ def task_identity_conjugacy(
     seed : int
         Seeds the scenario and the MCMC key.
     num_warmup, num_samples, num_chains : int
-        MCMC settings.
+        MCMC settings (ignored by ``"enumeration"``).
     log_likelihood_fn : callable
-        ``(library, target, count) -> [n_tasks]``, the closed form under test
-        in ``marginal_gibbs``; a wrong one must make the case fail.
+        ``(library, stats) -> [n_tasks]``, the closed form under test; a wrong
+        one must make every case fail.
 
     Returns
     -------
     xarray.Dataset
-        A labelled result: ``exact``, ``estimate``, ``mcse``, ``z``, ``r_hat``
-        and ``ess`` over ``task``; ``num_divergent``; checks ``z_below_4``,
-        ``r_hat_below_1_01``, ``ess_above_400`` and ``no_divergences``.
+        A labelled result: ``exact`` and ``estimate`` over ``task``, and for
+        the MCMC cases ``mcse``, ``z``, ``r_hat``, ``ess`` and
+        ``num_divergent`` with checks ``z_below_4``, ``r_hat_below_1_01``,
+        ``ess_above_400`` and ``no_divergences``; for ``"enumeration"`` the
+        log evidences and the check ``enumeration_equals_closed_form_to_1e_8``.
 
     Raises
     ------
@@ -178,16 +250,25 @@ def task_identity_conjugacy(
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a positive integer; got {value!r}")
     data = scenario(seed)
-    model, sampler, kwargs, exact = _case_inputs(case, data, log_likelihood_fn)
-    kwargs = {
-        k: jnp.asarray(v) if not isinstance(v, NormalGamma) else NormalGamma(*map(jnp.asarray, v))
-        for k, v in kwargs.items()
-    }
-    samples = sample_task_identity(jax.random.key(seed), model, sampler, **sizes, **kwargs)
+    if case == "enumeration":
+        return _enumeration_result(data, seed, log_likelihood_fn)
+    library, key_index, reward = _as_jax(data)
+    sampler = "nuts" if case == "nuts" else "discrete_hmc_gibbs"
+    samples = sample_task_identity(
+        jax.random.key(seed),
+        task_identity_model,
+        sampler,
+        **sizes,
+        library=library,
+        key_index=key_index,
+        reward=reward,
+    )
+    per_draw = _rao_blackwell(library, samples) if case == "nuts" else _indicators(samples)
+    stats = RewardStats(*(jnp.asarray(x) for x in data.stats))
+    exact = np.exp(np.asarray(log_task_posterior(log_likelihood_fn(library, stats))))
 
-    draws = xr.Dataset({"p": (_SAMPLE_DIMS + ("task",), _per_draw_probabilities(samples))})
+    draws = xr.Dataset({"p": (_SAMPLE_DIMS + ("task",), per_draw)})
     dims = list(_SAMPLE_DIMS)
-    exact = np.asarray(exact)
     estimate = draws["p"].mean(dims).values
     mcse = az.mcse(draws, sample_dims=dims, method="mean")["p"].values
     binomial = np.sqrt(exact * (1 - exact) / (num_chains * num_samples))
@@ -206,17 +287,6 @@ def task_identity_conjugacy(
         "ess_above_400": bool(np.all(np.nan_to_num(ess, nan=np.inf) > ESS_MIN)),
         "no_divergences": num_divergent == 0,
     }
-    settings = dict(
-        case=case,
-        sampler=sampler,
-        seed=seed,
-        num_tasks=NUM_TASKS,
-        num_pairs=NUM_PAIRS,
-        true_task=TRUE_TASK,
-        counts=COUNTS.tolist(),
-        log_likelihood_fn=getattr(log_likelihood_fn, "__qualname__", repr(log_likelihood_fn)),
-        **sizes,
-    )
     t = ("task",)
     data_vars = {
         "exact": (t, exact),
@@ -231,7 +301,7 @@ def task_identity_conjugacy(
         f"conjugacy/task_identity/{case}",
         data_vars,
         checks,
-        settings,
+        _settings(case, seed, sampler=sampler, log_likelihood_fn=_name(log_likelihood_fn), **sizes),
         {"task": np.arange(NUM_TASKS)},
     )
 

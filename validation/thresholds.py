@@ -3,9 +3,15 @@ r"""Confidence threshold and minimum samples of the novelty test (SPEC sections 
 The paper's novelty test flags the target as new when some pair with
 :math:`n_k \ge m` has :math:`|z| > \Phi^{-1}((1 + c)/2)` against BTLT's most
 probable task; it found the results very sensitive to :math:`c` and that small
-samples cause false rejections, and used :math:`c = 0.95`, :math:`m = 7`. The
-suite sweeps :data:`CONFIDENCES` :math:`\times` :data:`MIN_SAMPLES` on the
-four-corner suite (14 tasks, the shared thoroughly learned library of
+samples cause false rejections, and used :math:`c = 0.95`, :math:`m = 7`. Two
+readings of :math:`z` run side by side along ``novelty_test``
+(:data:`NOVELTY_TESTS`): ``z``, the default, compares each pair's sample mean
+with the most probable task's mean against the sampling variance of the
+target's mean, and ``z_posterior_mean``, the paper read literally, compares the
+target's posterior mean under the target prior against
+:math:`\mathrm{Var}[M_k] + \mathrm{Var}[M_g]` (the localizer's BTLT then scores
+the posterior mean too). The suite sweeps :data:`CONFIDENCES` :math:`\times`
+:data:`MIN_SAMPLES` on the four-corner suite (14 tasks, the shared thoroughly learned library of
 :func:`~btlt_ppl.validation._libraries.four_corner_library`):
 
 - **in the library** (target ``j mod 14`` of run ``j``, full library): the
@@ -147,15 +153,15 @@ SIZES = {
 _KEY_TAG = 7  # folded into the seed for the exploration keys
 
 
-def _paper_z_flags(localizer, pairs, rewards):
-    """Novelty flags ``[confidence, min_samples, run, step]`` of the paper's per-pair z-test."""
+def _z_flags(localizer, pairs, rewards, statistic):
+    """Novelty flags ``[confidence, min_samples, run, step]`` of the per-pair z-test on ``statistic``."""
     cv, nm = jnp.meshgrid(
         norm.ppf((1 + jnp.asarray(CONFIDENCES)) / 2), jnp.asarray(MIN_SAMPLES), indexing="ij"
     )
 
     def one_setting(critical_value, novelty_min_samples):
-        setting = localizer._replace(
-            critical_value=critical_value, novelty_min_samples=novelty_min_samples
+        setting = localizer.replace(
+            critical_value=critical_value, novelty_min_samples=novelty_min_samples, statistic=statistic
         )
         return jax.vmap(lambda p, r: replay(setting, p, r).novel)(pairs, rewards)
 
@@ -165,9 +171,17 @@ def _paper_z_flags(localizer, pairs, rewards):
 
 #: Novelty tests, in the order of the ``novelty_test`` dimension: name ->
 #: ``(localizer, pairs, rewards) -> flags[confidence, min_samples, run, step]``.
+#: ``z`` compares each key's sample mean with the most probable task's mean,
+#: against the sampling variance of the target's mean (the default,
+#: :func:`~btlt_ppl.localize.novelty_test`);
+#: ``z_posterior_mean`` is the paper read literally, the target's posterior
+#: mean under the target prior against :math:`\mathrm{Var}[M_k] + \mathrm{Var}[M_g]`.
 #: A new test (a multiplicity correction, a Bayesian novelty hypothesis) is
 #: an added entry.
-NOVELTY_TESTS = {"paper_z": _paper_z_flags}
+NOVELTY_TESTS = {
+    "z": partial(_z_flags, statistic="sample_mean"),
+    "z_posterior_mean": partial(_z_flags, statistic="posterior_mean"),
+}
 
 
 @partial(jax.jit, static_argnames=("world", "num_steps"))

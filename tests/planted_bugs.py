@@ -1,0 +1,141 @@
+"""Plant known bugs in a copy of the package and check that the tests catch each one.
+
+Not part of the default suite (it runs the tests several times): run it with
+
+    .venv/bin/python tests/planted_bugs.py            # every bug
+    .venv/bin/python tests/planted_bugs.py --only btlt_scale_without_count
+
+For each bug the repository is copied to a temporary folder, one exact text
+replacement is applied to the copy (it must match exactly once), and the
+tests in :data:`TESTS` run against the copy. A bug is caught when at least one
+test fails; the script lists the failing tests per bug and exits 1 if any bug
+survives, 2 if a replacement no longer matches the source.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: The tests run against every mutant: the math, the localizer, the episodes and the counterexamples.
+TESTS = (
+    "tests/test_normal_gamma.py",
+    "tests/test_localize.py",
+    "tests/test_localizer.py",
+    "tests/test_novelty_methods.py",
+    "tests/test_rollout.py",
+    "tests/test_evidence_direction.py",
+)
+
+
+class Bug(NamedTuple):
+    name: str
+    path: str
+    old: str
+    new: str
+
+
+BUGS = (
+    Bug(
+        "btlt_scale_without_count",
+        "btlt_ppl/localize.py",
+        "        + 0.5 * jnp.log(n)\n"
+        "        - (tables.alpha + 0.5) * jnp.log1p(n * (scored - tables.theta) ** 2 * tables.inv_two_beta)",
+        "        - (tables.alpha + 0.5) * jnp.log1p((scored - tables.theta) ** 2 * tables.inv_two_beta)",
+    ),
+    Bug(
+        "novelty_critical_value_not_squared",
+        "btlt_ppl/localize.py",
+        "    return contrast.diff**2 > critical_value**2 * contrast.variance",
+        "    return contrast.diff**2 > critical_value * contrast.variance",
+    ),
+    Bug(
+        "shrinkage_term_of_beta_with_wrong_sign",
+        "btlt_ppl/normal_gamma.py",
+        "    beta_post = beta + m2 / 2 + tau * n * (rbar - theta) ** 2 / (2 * tau_post)",
+        "    beta_post = beta + m2 / 2 - tau * n * (rbar - theta) ** 2 / (2 * tau_post)",
+    ),
+    Bug(
+        "btlt_scores_the_prior_shrunk_mean",
+        "btlt_ppl/localize.py",
+        '        scored = stats_b.mean if self.statistic == "sample_mean" else target.theta',
+        "        scored = target.theta",
+    ),
+    Bug(
+        "novel_predictive_without_prior_spread",
+        "btlt_ppl/localize.py",
+        "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
+        "    nu_scale2 = 2 * beta0 * (1 / n)",
+    ),
+)
+
+_IGNORE = shutil.ignore_patterns(".git", ".venv", ".jax_cache", "__pycache__", ".pytest_cache", ".hypothesis", "report")
+
+
+def _mutant(bug: Bug, folder: Path) -> Path:
+    """A copy of the repository with ``bug`` applied; the installed mapping's sub-packages linked in."""
+    copy = folder / "repo"
+    shutil.copytree(ROOT, copy, ignore=_IGNORE)
+    target = copy / bug.path
+    source = target.read_text()
+    if source.count(bug.old) != 1:
+        raise LookupError(f"{bug.name}: the text to replace occurs {source.count(bug.old)} times in {bug.path}")
+    target.write_text(source.replace(bug.old, bug.new))
+    # The editable install maps btlt_ppl.models etc. to the top-level folders of
+    # the original checkout; links inside the copy's package win over that mapping.
+    for name in ("models", "validation", "paper_figures"):
+        (copy / "btlt_ppl" / name).symlink_to(copy / name, target_is_directory=True)
+    return copy
+
+
+def _failing_tests(copy: Path, tests) -> list[str]:
+    env = dict(os.environ, PYTHONPATH=str(copy), JAX_COMPILATION_CACHE_DIR=str(ROOT / ".jax_cache"))
+    run = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf", *tests],
+        cwd=copy,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    return re.findall(r"^(?:FAILED|ERROR) (\S+)", run.stdout, flags=re.MULTILINE)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=[b.name for b in BUGS], action="append", help="plant only these bugs")
+    parser.add_argument("--tests", nargs="+", default=list(TESTS), help="test paths to run on each mutant")
+    args = parser.parse_args(argv)
+    survivors = []
+    for bug in BUGS:
+        if args.only and bug.name not in args.only:
+            continue
+        with tempfile.TemporaryDirectory(prefix=f"btlt-{bug.name}-") as folder:
+            try:
+                copy = _mutant(bug, Path(folder))
+            except LookupError as err:
+                print(err, file=sys.stderr)
+                return 2
+            failed = _failing_tests(copy, args.tests)
+        print(f"{bug.name}: {'caught by ' + str(len(failed)) + ' tests' if failed else 'NOT CAUGHT'}")
+        for name in failed:
+            print(f"    {name}")
+        if not failed:
+            survivors.append(bug.name)
+    if survivors:
+        print(f"bugs that no test caught: {', '.join(survivors)}")
+        return 1
+    print("every planted bug fails at least one test")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
