@@ -40,7 +40,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.distributed import SweepRunner, dask_client
+from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 from btlt_ppl.validation import thresholds
 
 PAPER = thresholds.SIZES["paper"]

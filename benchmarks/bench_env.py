@@ -19,7 +19,7 @@ import time
 import jax
 import numpy as np
 
-from btlt_ppl.agents import random_action
+from btlt_ppl.learning.agents import random_action
 from btlt_ppl.envs import GridWorld, GridWorldEnv
 
 

@@ -30,8 +30,9 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl import NormalGamma, across_library_prior
-from btlt_ppl.localize import Localizer
+from btlt_ppl import NormalGamma
+from btlt_ppl.inference import across_library_prior
+from btlt_ppl.inference import Localizer
 
 
 def make_localizer(num_tasks: int, num_pairs: int, dtype, seed: int = 0) -> Localizer:

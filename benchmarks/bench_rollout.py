@@ -1,6 +1,6 @@
 """Throughput of the localization rollout, pair-keyed against transition-keyed; prints one JSON object.
 
-One :func:`btlt_ppl.rollout.run_localization` call (issue 4): 256 seeds x
+One :func:`btlt_ppl.learning.rollout.run_localization` call (issue 4): 256 seeds x
 2,000 world steps of random exploration in the four-corner suite's 14 tasks
 (10 x 10 grid, slip 0.1), the environment, the target's statistics and the
 incremental BTLT, Trivial Bayes, MSE and novelty test in one jitted scan
@@ -34,8 +34,8 @@ def main() -> None:
     jax.config.update("jax_enable_x64", args.x64)
 
     from btlt_ppl.envs.suites import four_corner_suite
-    from btlt_ppl.library import build_library
-    from btlt_ppl.rollout import run_localization
+    from btlt_ppl.learning.library import build_library
+    from btlt_ppl.learning.rollout import run_localization
 
     suite = four_corner_suite(num_tasks=14, slip=0.1, key=0)
     result = {

@@ -1,98 +1,100 @@
 """btlt_ppl: the Bayesian Task Localization Technique with NumPyro and JAX.
 
 Reference implementation of Carroll & Seppi, "A Bayesian Technique for Task
-Localization in Multiple Goal Markov Decision Processes" (ICMLA 2004). The
-library code respects the caller's JAX precision; the CLI, the validation
+Localization in Multiple Goal Markov Decision Processes" (ICMLA 2004). The top
+level holds the everyday workflow; the layers hold the rest:
+
+- :mod:`btlt_ppl.inference`: the math (normal-gamma model, priors, likelihoods,
+  task posteriors, novelty tests, the anytime localizer, similarity);
+- :mod:`btlt_ppl.envs`: the grid world, its exact model, reward keys, the
+  Gymnasium environment and the task suites;
+- :mod:`btlt_ppl.learning`: task libraries, agents, localization episodes, transfer;
+- :mod:`btlt_ppl.models`: the NumPyro programs;
+- :mod:`btlt_ppl.validation` and :mod:`btlt_ppl.paper_figures`: the evidence;
+- :mod:`btlt_ppl.testing`: calibration assertions for users' own tests.
+
+The library code respects the caller's JAX precision; the CLI, the validation
 runners and the tests turn on float64.
 """
 
-from btlt_ppl.normal_gamma import (
-    NormalGamma,
-    RewardStats,
-    add_reward,
-    empty_stats,
-    expected_variance,
-    mean_marginal,
-    mean_variance,
-    merge_stats,
-    posterior,
-    precision_mean,
-    precision_variance,
-    predictive,
-    reward_stats,
-)
-from btlt_ppl.priors import (
-    across_library_prior,
-    subjective_prior,
-    task_frequency_log_prior,
-    within_task_prior,
-)
+import importlib as _importlib
+import warnings as _warnings
 
-from btlt_ppl.localize import (
-    Localizer,
-    LocalizerState,
-    NoveltyResult,
-    btlt_log_likelihood,
-    log_task_posterior,
-    mse_distance,
-    novel_log_likelihood,
-    novel_task_prior,
-    novelty_posterior,
-    novelty_test,
-    task_posterior,
-    trivial_bayes_log_likelihood,
-)
+from btlt_ppl import _compat
 from btlt_ppl.envs import GridWorld, GridWorldEnv  # registers btlt/GridWorld-v0 with Gymnasium
-from btlt_ppl.envs.grid import EnvParams, EnvState
+from btlt_ppl.envs.grid import EnvParams
 from btlt_ppl.envs.suites import TaskSuite, four_corner_suite, single_goal_suite, two_goal_suite
-from btlt_ppl.library import TaskLibrary, build_library
-from btlt_ppl.rollout import make_localizer, replay, run_localization
-from btlt_ppl.similarity import task_distance
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats
+from btlt_ppl.learning.library import TaskLibrary, build_library
+from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
+
+_compat.install()
 
 __version__ = "0.1.0"
 
 __all__ = [
     "EnvParams",
-    "EnvState",
     "GridWorld",
     "GridWorldEnv",
-    "Localizer",
-    "LocalizerState",
     "NormalGamma",
-    "NoveltyResult",
+    "RewardStats",
     "TaskLibrary",
     "TaskSuite",
-    "btlt_log_likelihood",
     "build_library",
     "four_corner_suite",
-    "log_task_posterior",
     "make_localizer",
-    "mse_distance",
-    "novel_log_likelihood",
-    "novel_task_prior",
-    "novelty_posterior",
-    "novelty_test",
+    "posterior",
     "replay",
+    "reward_stats",
     "run_localization",
     "single_goal_suite",
-    "task_distance",
-    "task_posterior",
-    "trivial_bayes_log_likelihood",
     "two_goal_suite",
-    "RewardStats",
-    "across_library_prior",
-    "add_reward",
-    "empty_stats",
-    "expected_variance",
-    "mean_marginal",
-    "mean_variance",
-    "merge_stats",
-    "posterior",
-    "precision_mean",
-    "precision_variance",
-    "predictive",
-    "reward_stats",
-    "subjective_prior",
-    "task_frequency_log_prior",
-    "within_task_prior",
 ]
+
+#: Names of btlt_ppl 0.1's flat namespace that moved to a layer: name -> module.
+_MOVED = {
+    **{
+        name: "btlt_ppl.inference"
+        for name in (
+            "Localizer",
+            "LocalizerState",
+            "NoveltyResult",
+            "across_library_prior",
+            "add_reward",
+            "btlt_log_likelihood",
+            "empty_stats",
+            "expected_variance",
+            "log_task_posterior",
+            "mean_marginal",
+            "mean_variance",
+            "merge_stats",
+            "mse_distance",
+            "novel_log_likelihood",
+            "novel_task_prior",
+            "novelty_posterior",
+            "novelty_test",
+            "precision_mean",
+            "precision_variance",
+            "predictive",
+            "subjective_prior",
+            "task_distance",
+            "task_frequency_log_prior",
+            "task_posterior",
+            "trivial_bayes_log_likelihood",
+            "within_task_prior",
+        )
+    },
+    "EnvState": "btlt_ppl.envs.grid",
+}
+
+
+def __getattr__(name):
+    if name in _MOVED:
+        _warnings.warn(
+            f"btlt_ppl.{name} is deprecated and goes away in the next release; "
+            f"use {_MOVED[name]}.{name}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(_importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module 'btlt_ppl' has no attribute {name!r}")

@@ -24,7 +24,7 @@ def _conjugacy_result(seed: int, profile: str = "quick"):
 
 
 def _exit_on_failure(result) -> None:
-    from btlt_ppl.validation._result import failed_checks
+    from btlt_ppl.validation.results import failed_checks
 
     failed = failed_checks(result)
     if failed:
@@ -40,7 +40,7 @@ def conjugacy(
 ) -> None:
     """Check the closed-form posterior against NUTS; exit 1 when a check fails, 2 on a bad profile."""
     from btlt_ppl.validation import conjugacy as suite
-    from btlt_ppl.validation._result import format_result, save_result
+    from btlt_ppl.validation.results import format_result, save_result
 
     if profile not in suite.SIZES:
         typer.echo(f"error: profile must be one of {tuple(suite.SIZES)}; got {profile!r}", err=True)

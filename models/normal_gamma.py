@@ -7,7 +7,7 @@ r"""The normal-gamma reward model of SPEC section 2 as a NumPyro program.
     r_j \mid M, \lambda \sim \mathcal N\!\left(M, \frac{1}{\lambda}\right),
     \quad j = 1..n .
 
-The closed forms of :mod:`btlt_ppl.normal_gamma` are the exact posterior of
+The closed forms of :mod:`btlt_ppl.inference.normal_gamma` are the exact posterior of
 this program; :mod:`btlt_ppl.validation.conjugacy` checks them against NUTS.
 
 References
@@ -25,7 +25,7 @@ import numpyro
 import numpyro.distributions as dist
 from numpyro.infer import MCMC, NUTS
 
-from btlt_ppl.normal_gamma import NormalGamma
+from btlt_ppl.inference.normal_gamma import NormalGamma
 
 __all__ = ["normal_gamma_model", "sample_nuts"]
 

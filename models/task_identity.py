@@ -24,7 +24,7 @@ task :math:`T`'s library posterior :math:`\mathrm{NG}(\theta_{Tk}, \tau_{Tk},
   (``funsor``) gives :math:`\log p(r)` and :math:`P(T \mid r)` exactly.
 
 Both are checked against the closed form
-:func:`btlt_ppl.localize.generative_log_likelihood`, which sums normal-gamma
+:func:`btlt_ppl.inference.generative_log_likelihood`, which sums normal-gamma
 normalising-constant ratios per key: a different computation of the same
 number (``validation/task_identity.py``, ``tests/test_task_identity.py``).
 
@@ -46,7 +46,7 @@ import numpyro.distributions as dist
 from numpyro.contrib.funsor import config_enumerate
 from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
-from btlt_ppl.normal_gamma import NormalGamma
+from btlt_ppl.inference.normal_gamma import NormalGamma
 
 __all__ = [
     "KERNELS",

@@ -52,7 +52,7 @@ import numpy as np
 from btlt_ppl.models.normal_gamma import sample_nuts
 from scipy import stats
 
-from btlt_ppl.normal_gamma import (
+from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     add_reward,
     empty_stats,

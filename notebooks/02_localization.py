@@ -48,12 +48,12 @@ TARGET = 0  # the library task the agent is dropped into
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
-from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation.libraries import four_corner_library
 from scipy import stats
 
 from btlt_ppl.envs.grid import FORWARD
-from btlt_ppl.library import sample_pair_rewards
-from btlt_ppl.rollout import run_localization
+from btlt_ppl.learning.library import sample_pair_rewards
+from btlt_ppl.learning.rollout import run_localization
 
 # Notebooks are entry points: they choose the precision (the library respects it).
 jax.config.update("jax_enable_x64", True)
@@ -195,7 +195,7 @@ for slip, ds in runs.items():
 # *against* task 1.
 
 # %%
-from btlt_ppl.rollout import make_localizer
+from btlt_ppl.learning.rollout import make_localizer
 
 post = libraries[SLIPS[-1]].posterior
 theta = post.theta.reshape(NUM_TASKS, -1)

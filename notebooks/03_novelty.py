@@ -56,10 +56,10 @@ MIN_SAMPLES = (1, 7)
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
-from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.validation.libraries import four_corner_library
 
 from btlt_ppl.envs.suites import four_corner_suite
-from btlt_ppl.rollout import run_localization
+from btlt_ppl.learning.rollout import run_localization
 
 jax.config.update("jax_enable_x64", True)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.results import load_result, result_settings
 
 __all__ = ["FIGURES", "collect", "render", "reproduce", "write"]
 

@@ -21,11 +21,11 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.validation._libraries import four_corner_library, single_goal_library
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 
 NAME = "fig3_random_exploration"
 SLIP = 0.01
@@ -47,24 +47,24 @@ def _library_kwargs(size: dict, seed: int) -> dict:
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run both suites and save the summaries as ``out_dir/fig3_random_exploration.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     key_four, key_single = jax.random.split(jax.random.key(seed))
     targets = range(size["num_targets"])
     library = four_corner_library(**_library_kwargs(size, seed))
-    runs = _common.localization_runs(
+    runs = common.localization_runs(
         library, targets, size["num_seeds"], size["num_steps"], "random", key_four, progress
     )
-    data = _common.localization_summary(runs)
+    data = common.localization_summary(runs)
 
     single = single_goal_library(**_library_kwargs(size, seed))
-    sg_runs = _common.localization_runs(
+    sg_runs = common.localization_runs(
         single, targets, size["num_seeds"], size["num_steps"], "random", key_single, progress
     )
-    sg = _common.localization_summary(sg_runs)
+    sg = common.localization_summary(sg_runs)
     # Task i's goal is the world's goal i (single_goal_suite activates one goal per task).
     entries = np.stack(
         [
-            _common.cell_entries(single.world, sg_runs.pair.values[r], single.world.goals[t])
+            common.cell_entries(single.world, sg_runs.pair.values[r], single.world.goals[t])
             for r, t in enumerate(sg_runs.run_target.values)
         ]
     )
@@ -75,13 +75,13 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     data["sg_goal_entries"] = (("sg_run",), np.sum(entries & before, axis=1))
     coords = {
         "step": runs.step.values,
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "task": list(library.names),
         "run": runs.run.values,
         "sg_run": sg_runs.run.values,
     }
-    settings = dict(profile=profile, seed=seed, slip=SLIP, policy="random", localized_at=_common.LOCALIZED, **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    settings = dict(profile=profile, seed=seed, slip=SLIP, policy="random", localized_at=common.LOCALIZED, **size)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -100,10 +100,10 @@ def claims(ds) -> list[Claim]:
             "fig3_converges",
             "Fig. 3: with 1 % world randomness (rewards not normal) BTLT converges to the true task "
             "under random exploration.",
-            f"P(true) ≥ {_common.LOCALIZED} to the end in {fmt(frac)} of runs by step {steps:,}; "
+            f"P(true) ≥ {common.LOCALIZED} to the end in {fmt(frac)} of runs by step {steps:,}; "
             f"localization step {spread(loc, steps)}.",
             verdict(frac >= 0.9, frac >= 0.5),
-            "" if frac >= 0.9 else f"only {fmt(frac)} of runs stay at P(true) ≥ {_common.LOCALIZED} by the last step",
+            "" if frac >= 0.9 else f"only {fmt(frac)} of runs stay at P(true) ≥ {common.LOCALIZED} by the last step",
         ),
         Claim(
             "fig3_sudden",
@@ -166,15 +166,15 @@ def plot(nc_path, out_dir=None) -> Path:
     axes[1, 0].legend(loc="lower right")
     axes[1, 1].hist(ds.localization_step.values, bins=20, alpha=0.6, label="four corners")
     axes[1, 1].hist(ds.sg_localization_step.values, bins=20, alpha=0.6, label="single goal")
-    axes[1, 1].set(title=f"localization step (P(true) ≥ {_common.LOCALIZED} to the end)", xlabel="world steps")
+    axes[1, 1].set(title=f"localization step (P(true) ≥ {common.LOCALIZED} to the end)", xlabel="world steps")
     axes[1, 1].legend()
     fig.suptitle(f"Fig. 3: BTLT, random exploration, slip {SLIP:g}")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig3_random_exploration --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -22,11 +22,11 @@ import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
 
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, fmt_step, spread, verdict
+from . import common
+from .common import Claim, fmt, fmt_step, spread, verdict
 from .fig3_random_exploration import PROFILES, SLIP, plot_localization
 
 NAME = "fig4_task_switching"
@@ -37,7 +37,7 @@ EPSILON = 0.1
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run both policies and save the summaries as ``out_dir/fig4_task_switching.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     library = four_corner_library(
         slip=SLIP, seed=seed, **{k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
     )
@@ -45,21 +45,21 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     summaries = []
     for policy in POLICIES:
         # The same key for both policies: run r has the same target, start and seed.
-        runs = _common.localization_runs(
+        runs = common.localization_runs(
             library, range(size["num_targets"]), size["num_seeds"], size["num_steps"], policy, key, progress,
             epsilon=EPSILON,
         )
-        summaries.append(xr.Dataset(_common.localization_summary(runs)))
+        summaries.append(xr.Dataset(common.localization_summary(runs)))
     data = xr.concat(summaries, dim="policy")
     coords = {
         "policy": list(POLICIES),
         "step": runs.step.values,
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "task": list(library.names),
         "run": runs.run.values,
     }
-    settings = dict(profile=profile, seed=seed, slip=SLIP, epsilon=EPSILON, localized_at=_common.LOCALIZED, **size)
-    return _common.finish(NAME, dict(data.data_vars), coords, settings, claims, out_dir)
+    settings = dict(profile=profile, seed=seed, slip=SLIP, epsilon=EPSILON, localized_at=common.LOCALIZED, **size)
+    return common.finish(NAME, dict(data.data_vars), coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -102,12 +102,12 @@ def plot(nc_path, out_dir=None) -> Path:
                 ylabel="fraction of runs localized", xlim=(0, steps))
     axes[2].legend()
     fig.suptitle(f"Fig. 4: BTLT with task switching (epsilon {EPSILON:g}), slip {SLIP:g}")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig4_task_switching --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -22,24 +22,23 @@ import numpy as np
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
-from btlt_ppl.agents import evaluate_policy, q_learning
-from btlt_ppl.rollout import run_localization
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.learning.agents import evaluate_policy, q_learning
+from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 
 NAME = "fig5_average_reward"
 SLIP = 0.01
 EPSILON = 0.1
 AGENTS = ("q_learning", "btlt_task_switching", "optimal")
-_LIBRARY = dict(num_tasks=14, samples_per_pair=10_000, width=10, height=10)
 PROFILES = {
     "tiny": dict(num_steps=300, num_seeds=2, num_targets=2, num_windows=10, num_tasks=4, samples_per_pair=500,
                  width=5, height=5),
-    "quick": dict(num_steps=20_000, num_seeds=4, num_targets=14, num_windows=100, **_LIBRARY),
-    "paper": dict(num_steps=30_000, num_seeds=10, num_targets=14, num_windows=100, **_LIBRARY),
+    "quick": dict(num_steps=20_000, num_seeds=4, num_targets=14, num_windows=100, **common.LIBRARY),
+    "paper": dict(num_steps=30_000, num_seeds=10, num_targets=14, num_windows=100, **common.LIBRARY),
 }
 #: An agent has "reached" the learned level when its window mean is at least
 #: this fraction of Q-learning's final level (Q-learning's own plateau, so
@@ -67,7 +66,7 @@ def reward_runs(size: dict, seed: int, progress: bool = False) -> dict:
             library, None, t, steps, seeds, policy="task_switching", methods=("btlt",), key=key_ts, epsilon=EPSILON
         )
         out["btlt_task_switching"].append(ts.reward.values)
-        out["localization_step"].append(_common.settle_step(ts.btlt.values[..., t] >= _common.LOCALIZED))
+        out["localization_step"].append(common.settle_step(ts.btlt.values[..., t] >= common.LOCALIZED))
         out["q_learning"].append(np.asarray(q_learning(key_ql, library.world, params, steps, seeds, EPSILON).reward))
         opt = evaluate_policy(key_opt, library.world, params, library.q_values[t], steps, seeds, EPSILON)
         out["optimal"].append(np.asarray(opt.reward))
@@ -76,7 +75,7 @@ def reward_runs(size: dict, seed: int, progress: bool = False) -> dict:
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run the three agents and save window summaries as ``out_dir/fig5_average_reward.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     runs = reward_runs(size, seed, progress)
     window = size["num_steps"] // size["num_windows"]
     used = window * size["num_windows"]
@@ -87,19 +86,19 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     reach = np.where(reached.any(-1), (np.argmax(reached, -1) + 1) * window, size["num_steps"] + 1)
     data = {
         "mean_reward": (("agent", "window_end"), windowed.mean(1)),
-        "reward_quartiles": (("agent", "quantile", "window_end"), np.moveaxis(_common.quartiles(windowed, 1), 0, 1)),
+        "reward_quartiles": (("agent", "quantile", "window_end"), np.moveaxis(common.quartiles(windowed, 1), 0, 1)),
         "level": ((), level),
         "reach_step": (("agent", "run"), reach),
         "localization_step": (("run",), runs["localization_step"]),
     }
     coords = {
         "agent": list(AGENTS),
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "window_end": window * np.arange(1, size["num_windows"] + 1),
         "run": np.arange(windowed.shape[1]),
     }
     settings = dict(profile=profile, seed=seed, slip=SLIP, epsilon=EPSILON, window=window, **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -147,12 +146,12 @@ def plot(nc_path, out_dir=None) -> Path:
     ax.set(xlabel="world steps", ylabel="average reward per step (window mean)",
            title=f"Fig. 5: learning from scratch vs BTLT task switching (mean, IQR over {ds.sizes['run']} runs)")
     ax.legend()
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig5_average_reward --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -19,17 +19,17 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
-from .fig5_average_reward import _LIBRARY, AGENTS, EPSILON, SLIP, reward_runs
+from . import common
+from .common import Claim, fmt, spread, verdict
+from .fig5_average_reward import AGENTS, EPSILON, SLIP, reward_runs
 
 NAME = "fig6_negative_rewards"
 PROFILES = {
     "tiny": dict(num_steps=300, num_seeds=2, num_targets=2, num_tasks=4, samples_per_pair=500, width=5, height=5),
-    "quick": dict(num_steps=2_000, num_seeds=4, num_targets=14, **_LIBRARY),
-    "paper": dict(num_steps=3_000, num_seeds=10, num_targets=14, **_LIBRARY),
+    "quick": dict(num_steps=2_000, num_seeds=4, num_targets=14, **common.LIBRARY),
+    "paper": dict(num_steps=3_000, num_seeds=10, num_targets=14, **common.LIBRARY),
 }
 #: "Considerably less": BTLT's median count at most this fraction of Q-learning's.
 CONSIDERABLY = 0.5
@@ -37,24 +37,24 @@ CONSIDERABLY = 0.5
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run the agents of Fig. 5 for the early steps; save as ``out_dir/fig6_negative_rewards.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     runs = reward_runs(size, seed, progress)
     cumulative = np.stack([np.cumsum(runs[a] < 0, axis=1) for a in AGENTS])
     loc = runs["localization_step"]
     at = np.minimum(loc, size["num_steps"]) - 1
     data = {
-        "negative_quartiles": (("agent", "quantile", "step"), np.moveaxis(_common.quartiles(cumulative, 1), 0, 1)),
+        "negative_quartiles": (("agent", "quantile", "step"), np.moveaxis(common.quartiles(cumulative, 1), 0, 1)),
         "negative_at_localization": (("agent", "run"), cumulative[:, np.arange(len(loc)), at]),
         "localization_step": (("run",), loc),
     }
     coords = {
         "agent": list(AGENTS),
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "step": np.arange(1, size["num_steps"] + 1),
         "run": np.arange(len(loc)),
     }
     settings = dict(profile=profile, seed=seed, slip=SLIP, epsilon=EPSILON, **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -93,12 +93,12 @@ def plot(nc_path, out_dir=None) -> Path:
                    tick_labels=[a.replace("_", " ") for a in AGENTS[:2]])
     ax_box.set(ylabel="negative rewards", title="up to each run's BTLT localization step")
     fig.suptitle("Fig. 6: early steps, negative rewards")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig6_negative_rewards --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 The paper's future work: BTLT "could be modified ... to provide a distance
 measure between various tasks in the library that could be used for task
 clustering as in [5]". The distance is
-:func:`~btlt_ppl.similarity.task_distance` (evidence per visit), clustered by
+:func:`~btlt_ppl.inference.similarity.task_distance` (evidence per visit), clustered by
 average linkage (:func:`btlt_ppl.validation.similarity.library_tree`). The
 four-corner library has no planted structure, so its tree shows which tasks
 BTLT finds hard to tell apart; the two-centre suite of
@@ -20,24 +20,24 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from btlt_ppl.validation import similarity
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, verdict
+from . import common
+from .common import Claim, fmt, verdict
 from .fig3_random_exploration import PROFILES as FIG3_PROFILES
 from .fig3_random_exploration import SLIP
 
 NAME = "fig_dendrogram"
 _LIBRARY = ("num_tasks", "width", "height", "samples_per_pair")
-PROFILES = {p: {k: FIG3_PROFILES[p][k] for k in _LIBRARY} for p in _common.PROFILE_NAMES}
+PROFILES = {p: {k: FIG3_PROFILES[p][k] for k in _LIBRARY} for p in common.PROFILE_NAMES}
 
 
 def compute(
     profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides
 ) -> Path:
     """Both libraries' BTLT distances and trees, saved as ``out_dir/fig_dendrogram.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     corners = four_corner_library(slip=SLIP, seed=seed, **size)
     fc_distance, fc_found, fc_tree = similarity.library_tree(corners, "btlt")
     two_sizes = similarity.SIZES[profile]
@@ -69,7 +69,7 @@ def compute(
         for k in ("num_per_cluster", "separation", "spread", "samples_per_pair")
     }
     settings = dict(profile=profile, seed=seed, slip=SLIP, linkage=similarity.LINKAGE, **size, **two_centre)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -114,12 +114,12 @@ def plot(nc_path, out_dir=None) -> Path:
         ylabel="average linkage (nats per visit)",
     )
     fig.suptitle("Libraries clustered by the BTLT task distance")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_dendrogram --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

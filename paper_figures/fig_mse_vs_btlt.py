@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, fmt_step, spread, verdict
+from . import common
+from .common import Claim, fmt, fmt_step, spread, verdict
 from .fig3_random_exploration import PROFILES
 from .fig_trivial_bayes import SLIPS, two_slip_runs
 
@@ -33,15 +33,15 @@ MANY_MORE = 2
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run both slips and save the settle steps as ``out_dir/fig_mse_vs_btlt.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     runs = two_slip_runs(size, seed, progress)
     target = runs["target"][:, None]
     best = {"mse": runs["mse_best"], "btlt": runs["btlt"].argmax(-1), "trivial_bayes": runs["trivial_bayes"].argmax(-1)}
-    settle = np.stack([_common.settle_step(best[m] == target) for m in METHODS], axis=1)
+    settle = np.stack([common.settle_step(best[m] == target) for m in METHODS], axis=1)
     data = {"settle_step": (("slip", "method", "run"), settle)}
     coords = {"slip": list(SLIPS), "method": list(METHODS), "run": np.arange(len(runs["target"]))}
     settings = dict(profile=profile, seed=seed, policy="random", **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -96,12 +96,12 @@ def plot(nc_path, out_dir=None) -> Path:
                ylabel="fraction of runs settled")
         ax.legend()
     fig.suptitle("MSE vs BTLT vs Trivial Bayes, random exploration")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_mse_vs_btlt --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -28,13 +28,13 @@ import numpy as np
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
-from btlt_ppl.localize import Localizer
-from btlt_ppl.rollout import make_localizer, replay, run_localization
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.inference import Localizer
+from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 from .fig3_random_exploration import PROFILES, SLIP
 
 NAME = "fig_novelty"
@@ -56,7 +56,7 @@ def _sweep(library) -> Localizer:
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run both cases, replay every setting and save as ``out_dir/fig_novelty.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     library = four_corner_library(
         slip=SLIP, seed=seed, **{k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
     )
@@ -92,7 +92,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         "run": np.arange(entries.shape[0]),
     }
     settings = dict(profile=profile, seed=seed, slip=SLIP, policy="random", **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -183,12 +183,12 @@ def plot(nc_path, out_dir=None) -> Path:
     axes[2].hist(paper.entries_before_flag.values[paper.ever_flagged.values], bins=20)
     axes[2].set(title="novel target (c=0.95, min 7): goal rewards before the first flag", xlabel="goal rewards")
     fig.suptitle("Novelty: a task left out of the library")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_novelty --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

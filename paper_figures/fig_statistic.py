@@ -24,14 +24,14 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.keys import key_index
-from btlt_ppl.localize import STATISTICS
-from btlt_ppl.rollout import make_localizer, replay
-from btlt_ppl.validation._libraries import four_corner_library, single_goal_library
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.envs.keys import key_index
+from btlt_ppl.inference import STATISTICS
+from btlt_ppl.learning.rollout import make_localizer, replay
+from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 
 NAME = "fig_statistic"
 #: (slip, reward key) of each setting.
@@ -72,12 +72,12 @@ def _one_reward_evidence(library) -> np.ndarray:
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Record the runs of every setting, replay them under both statistics, save ``out_dir/fig_statistic.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     correct, p_true, localization = [], [], []
     for i, (slip, reward_key) in enumerate(SETTINGS):
         pair_library = four_corner_library(slip=slip, **_library_kwargs(size, seed))
         library = four_corner_library(slip=slip, reward_key=reward_key, **_library_kwargs(size, seed))
-        runs = _common.localization_runs(
+        runs = common.localization_runs(
             pair_library,
             range(size["num_targets"]),
             size["num_seeds"],
@@ -97,7 +97,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         p = np.take_along_axis(probs, target[None, :, None, None], axis=-1)[..., 0]
         correct.append(probs[:, :, -1].argmax(-1) == target)
         p_true.append(p[:, :, -1])
-        localization.append(_common.settle_step(p >= _common.LOCALIZED))
+        localization.append(common.settle_step(p >= common.LOCALIZED))
     single = single_goal_library(slip=0.01, **_library_kwargs(size, seed))
     data = {
         "final_correct": (("setting", "statistic", "run"), np.stack(correct)),
@@ -112,7 +112,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         "task": np.arange(single.num_tasks),
     }
     settings = dict(profile=profile, seed=seed, policy="random", prior_tau="moment", **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -193,12 +193,12 @@ def plot(nc_path, out_dir=None) -> Path:
                title="after one reward of 0 on the move into j's goal\n(every other task predicts exactly 0)")
     ax_one.legend(fontsize="small", loc="center right")
     fig.suptitle("BTLT's statistic: the sample mean against the prior-shrunk posterior mean (four-corner suite, random exploration)")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_statistic --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

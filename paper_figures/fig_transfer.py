@@ -16,16 +16,16 @@ import sys
 from pathlib import Path
 
 from btlt_ppl.validation import transfer
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, verdict
+from . import common
+from .common import Claim, fmt, verdict
 
 NAME = "fig_transfer"
 #: ``num_steps`` is the Q-learning steps after localization (the suite's ``num_learn_steps``).
 PROFILES = {
     p: {"num_steps": transfer.SIZES[p]["num_learn_steps"], "num_seeds": transfer.SIZES[p]["num_seeds"]}
-    for p in _common.PROFILE_NAMES
+    for p in common.PROFILE_NAMES
 }
 
 
@@ -33,14 +33,14 @@ def compute(
     profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides
 ) -> Path:
     """Run the transfer experiment and save its learning curves and margins as ``out_dir/fig_transfer.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     result = transfer.run(
         profile, seed, progress, num_learn_steps=size["num_steps"], num_seeds=size["num_seeds"]
     )
     data = {k: v for k, v in result.data_vars.items() if k != "check_passed"}
     coords = {k: v for k, v in result.coords.items() if k != "check"}
     settings = dict(result_settings(result), profile=profile, seed=seed, **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -82,12 +82,12 @@ def plot(nc_path, out_dir=None) -> Path:
     """Draw the learning curves from the saved result; the PNG goes beside it unless ``out_dir`` is given."""
     nc_path = Path(nc_path)
     fig = transfer.plot(load_result(nc_path))["learning_curves"]
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_transfer --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Beyond the paper. The paper models :math:`R(s, a)`, a slip mixture; keying
 the statistics by the observed transition :math:`(s, a, s')` makes every
-reward normal or constant (:mod:`btlt_ppl.keys`). Random exploration of
+reward normal or constant (:mod:`btlt_ppl.envs.keys`). Random exploration of
 every four-corner target is recorded once, in a slip-0.1 world, and replayed
 through the pair-keyed and the transition-keyed localizers of two libraries
 learned from the same draws, so both keyings see identical rewards.
@@ -17,13 +17,13 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.keys import REWARD_KEYS, key_index
-from btlt_ppl.rollout import make_localizer, replay
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.envs.keys import REWARD_KEYS, key_index
+from btlt_ppl.learning.rollout import make_localizer, replay
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, verdict
+from . import common
+from .common import Claim, fmt, verdict
 from .fig3_random_exploration import PROFILES
 
 NAME = "fig_transition_keys"
@@ -35,12 +35,12 @@ def compute(
     profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides
 ) -> Path:
     """Record the runs, replay them under both keyings, save ``out_dir/fig_transition_keys.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     lib_kwargs = {k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
     libraries = {
         k: four_corner_library(slip=SLIP, seed=seed, reward_key=k, **lib_kwargs) for k in REWARD_KEYS
     }
-    runs = _common.localization_runs(
+    runs = common.localization_runs(
         libraries["pair"],
         range(size["num_targets"]),
         size["num_seeds"],
@@ -60,7 +60,7 @@ def compute(
     data = {
         "p_true_quartiles": (
             ("reward_key", "method", "quantile", "step"),
-            np.moveaxis(_common.quartiles(p_true, 2), 0, 2),
+            np.moveaxis(common.quartiles(p_true, 2), 0, 2),
         ),
         "final_correct": (("reward_key", "method", "run"), probs[..., -1, :].argmax(-1) == target),
         "final_p_true": (("reward_key", "method", "run"), p_true[..., -1]),
@@ -68,12 +68,12 @@ def compute(
     coords = {
         "reward_key": list(REWARD_KEYS),
         "method": list(METHODS),
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "step": np.arange(1, size["num_steps"] + 1),
         "run": np.arange(len(target)),
     }
     settings = dict(profile=profile, seed=seed, policy="random", slip=SLIP, **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -126,12 +126,12 @@ def plot(nc_path, out_dir=None) -> Path:
         )
         ax.legend()
     fig.suptitle(f"Pair against transition keys, random exploration, slip {SLIP:g}")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_transition_keys --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

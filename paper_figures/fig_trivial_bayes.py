@@ -20,11 +20,11 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import load_result
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import load_result
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 from .fig3_random_exploration import PROFILES
 
 NAME = "fig_trivial_bayes"
@@ -43,7 +43,7 @@ def two_slip_runs(size: dict, seed: int, progress: bool = False) -> dict:
         library = four_corner_library(
             slip=slip, seed=seed, **{k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
         )
-        runs = _common.localization_runs(
+        runs = common.localization_runs(
             library, range(size["num_targets"]), size["num_seeds"], size["num_steps"], "random",
             jax.random.key(seed), progress,
         )
@@ -54,26 +54,26 @@ def two_slip_runs(size: dict, seed: int, progress: bool = False) -> dict:
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run both slips and save the summaries as ``out_dir/fig_trivial_bayes.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     runs = two_slip_runs(size, seed, progress)
     target = runs["target"]
     probs = np.stack([runs[m] for m in METHODS], axis=1)  # slip, method, run, step, task
     p_true = np.take_along_axis(probs, target[None, None, :, None, None], axis=-1)[..., 0]
     best = np.argmax(probs, axis=-1)
     data = {
-        "p_true_quartiles": (("slip", "method", "quantile", "step"), np.moveaxis(_common.quartiles(p_true, 2), 0, 2)),
+        "p_true_quartiles": (("slip", "method", "quantile", "step"), np.moveaxis(common.quartiles(p_true, 2), 0, 2)),
         "final_correct": (("slip", "method", "run"), best[..., -1] == target),
         "swings": (("slip", "method", "run"), np.sum(best[..., 1:] != best[..., :-1], axis=-1)),
     }
     coords = {
         "slip": list(SLIPS),
         "method": list(METHODS),
-        "quantile": list(_common.QUANTILES),
+        "quantile": list(common.QUANTILES),
         "step": np.arange(1, size["num_steps"] + 1),
         "run": np.arange(len(target)),
     }
     settings = dict(profile=profile, seed=seed, policy="random", **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
@@ -127,12 +127,12 @@ def plot(nc_path, out_dir=None) -> Path:
     axes[2].boxplot(data, tick_labels=labels)
     axes[2].set(title="argmax swings per run", ylabel="changes of the most probable task")
     fig.suptitle("Trivial Bayes vs BTLT, random exploration")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_trivial_bayes --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -24,12 +24,12 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from btlt_ppl.envs.suites import single_goal_suite, two_goal_suite
-from btlt_ppl.library import build_library
-from btlt_ppl.rollout import run_localization
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.learning.library import build_library
+from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.results import load_result, result_settings
 
-from . import _common
-from ._common import Claim, fmt, spread, verdict
+from . import common
+from .common import Claim, fmt, spread, verdict
 from .fig3_random_exploration import PROFILES, SLIP
 
 NAME = "fig_two_goal"
@@ -54,7 +54,7 @@ def _libraries(size: dict, seed: int):
 
 def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), progress: bool = False, **overrides) -> Path:
     """Run every two-goal target and save the summaries as ``out_dir/fig_two_goal.nc``."""
-    size = _common.sizes(PROFILES, profile, overrides)
+    size = common.sizes(PROFILES, profile, overrides)
     steps = size["num_steps"]
     p_base, far, novel = [], [], []
     for t, suite, library in tqdm(list(_libraries(size, seed)), desc="targets", disable=not progress, leave=False):
@@ -63,7 +63,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
             key=jax.random.fold_in(jax.random.key(seed), t),
         )
         p_base.append(runs.btlt.values[..., t])
-        far.append(_common.cell_entries(suite.world, runs.pair.values, suite.world.goals[-1]))
+        far.append(common.cell_entries(suite.world, runs.pair.values, suite.world.goals[-1]))
         novel.append(runs.novel.values)
     p_base, far, novel = (np.concatenate(x) for x in (p_base, far, novel))
     run = np.arange(len(p_base))
@@ -74,7 +74,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     first_flag = np.where(flag_after.any(1), np.argmax(flag_after, 1), steps - 1)
     representative = int(np.argsort(first_far, kind="stable")[(len(run) - 1) // 2])
     data = {
-        "p_base_quartiles": (("quantile", "step"), _common.quartiles(p_base)),
+        "p_base_quartiles": (("quantile", "step"), common.quartiles(p_base)),
         "flagged_fraction": (("step",), novel.mean(0)),
         "max_p_base_before_far": (("run",), np.max(np.where(before, p_base, 0.0), 1)),
         "first_far_step": (("run",), first_far + 1),
@@ -86,15 +86,15 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         "representative_novel": (("step",), novel[representative]),
         "representative_far": (("step",), far[representative]),
     }
-    coords = {"quantile": list(_common.QUANTILES), "step": np.arange(1, steps + 1), "run": run}
+    coords = {"quantile": list(common.QUANTILES), "step": np.arange(1, steps + 1), "run": run}
     settings = dict(profile=profile, seed=seed, slip=SLIP, policy="random", **size)
-    return _common.finish(NAME, data, coords, settings, claims, out_dir)
+    return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
 def claims(ds) -> list[Claim]:
     """The paper's two-goal claim, measured on ``ds``."""
     steps = result_settings(ds)["num_steps"]
-    wrong = (ds.max_p_base_before_far.values >= _common.LOCALIZED).mean()
+    wrong = (ds.max_p_base_before_far.values >= common.LOCALIZED).mean()
     visited = ds.first_far_step.values <= steps
     realised = ds.flagged_at_end.values[visited].mean() if visited.any() else 0.0
     entries = ds.far_entries_to_flag.values[ds.ever_flagged_after_far.values]
@@ -104,7 +104,7 @@ def claims(ds) -> list[Claim]:
             "With a second goal far out of the way in a corner, BTLT can initially converge to the wrong "
             "solution. However, if the second goal was sufficiently sampled the agent would realize that "
             "the task was novel.",
-            f"P(base task) ≥ {_common.LOCALIZED} before the far goal's first entry in {fmt(wrong)} of runs; "
+            f"P(base task) ≥ {common.LOCALIZED} before the far goal's first entry in {fmt(wrong)} of runs; "
             f"first far-goal entry {spread(ds.first_far_step.values, steps)}; of the runs that entered it, "
             f"{fmt(realised)} are flagged novel at step {steps:,}; far-goal entries until the flag "
             f"{spread(entries) if entries.size else 'n/a (never flagged)'}; flagged before any far entry in "
@@ -138,12 +138,12 @@ def plot(nc_path, out_dir=None) -> Path:
     ax_band.set(title=f"over {ds.sizes['run']} runs", xlabel="world steps", ylim=(-0.02, 1.05))
     ax_band.legend()
     fig.suptitle("Two goals: a library goal plus a far corner goal")
-    return _common.save_figure(fig, out_dir or nc_path.parent, NAME)
+    return common.save_figure(fig, out_dir or nc_path.parent, NAME)
 
 
 def main(args=None):
     """Command line: ``python -m btlt_ppl.paper_figures.fig_two_goal --profile paper``."""
-    return _common.main(sys.modules[__name__], args)
+    return common.main(sys.modules[__name__], args)
 
 
 if __name__ == "__main__":

@@ -21,8 +21,8 @@ import pytest  # noqa: E402
 
 def _fake_suite(passed=True, interrupt=False, keyed=False):
     """A module that follows the report's suite contract, in milliseconds."""
-    from btlt_ppl import report
-    from btlt_ppl.validation._result import make_result
+    from btlt_ppl.report import build as report
+    from btlt_ppl.validation.results import make_result
 
     module = types.ModuleType("fake_suite")
     module.TITLE = "A fake suite"
@@ -55,7 +55,7 @@ def _fake_suite(passed=True, interrupt=False, keyed=False):
 @pytest.fixture
 def fake_report_suite(monkeypatch):
     """Replace the report's suites by one fake suite: ``fake_report_suite(passed=..., interrupt=...)``."""
-    from btlt_ppl import report
+    from btlt_ppl.report import build as report
 
     def install(**kwargs):
         monkeypatch.setitem(sys.modules, "fake_suite", _fake_suite(**kwargs))

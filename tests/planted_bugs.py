@@ -84,16 +84,14 @@ _IGNORE = shutil.ignore_patterns(".git", ".venv", ".jax_cache", "__pycache__", "
 def _mutant(bug: Bug, folder: Path) -> Path:
     """A copy of the repository with ``bug`` applied; the installed mapping's sub-packages linked in."""
     copy = folder / "repo"
-    shutil.copytree(ROOT, copy, ignore=_IGNORE)
+    shutil.copytree(ROOT, copy, ignore=_IGNORE, symlinks=True)
     target = copy / bug.path
     source = target.read_text()
     if source.count(bug.old) != 1:
         raise LookupError(f"{bug.name}: the text to replace occurs {source.count(bug.old)} times in {bug.path}")
     target.write_text(source.replace(bug.old, bug.new))
-    # The editable install maps btlt_ppl.models etc. to the top-level folders of
-    # the original checkout; links inside the copy's package win over that mapping.
-    for name in ("models", "validation", "paper_figures"):
-        (copy / "btlt_ppl" / name).symlink_to(copy / name, target_is_directory=True)
+    # btlt_ppl/models etc. are relative links to the copy's own top-level
+    # folders, so PYTHONPATH=copy imports the mutant everywhere.
     return copy
 
 

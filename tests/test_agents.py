@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from btlt_ppl.agents import (
+from btlt_ppl.learning.agents import (
     evaluate_policy,
     greedy_action,
     q_learning,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from btlt_ppl.validation import calibration
-from btlt_ppl.validation._result import failed_checks, load_result, save_result
+from btlt_ppl.validation.results import failed_checks, load_result, save_result
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import xarray as xr
 from typer.testing import CliRunner
 
 from btlt_ppl import cli
-from btlt_ppl.validation._result import all_passed, load_result, make_result
+from btlt_ppl.validation.results import all_passed, load_result, make_result
 
 runner = CliRunner()
 

@@ -5,7 +5,7 @@ import pytest
 import xarray as xr
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.validation._result import (
+from btlt_ppl.validation.results import (
     all_passed,
     failed_checks,
     format_result,

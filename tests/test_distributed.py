@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from btlt_ppl.distributed import (
+from btlt_ppl.validation.sweeps import (
     Chunk,
     Sweep,
     SweepRunner,
@@ -35,7 +35,7 @@ from btlt_ppl.distributed import (
     replication_keys,
     run_sweep,
 )
-from btlt_ppl.normal_gamma import NormalGamma, posterior, reward_stats
+from btlt_ppl.inference.normal_gamma import NormalGamma, posterior, reward_stats
 
 TESTS = Path(__file__).resolve().parent
 NUM_OBS, NUM_DRAWS = 5, 19
@@ -187,7 +187,7 @@ sys.path.insert(0, {tests!r})
 import jax
 jax.config.update("jax_enable_x64", True)
 from test_distributed import make_sweep
-from btlt_ppl.distributed import run_sweep
+from btlt_ppl.validation.sweeps import run_sweep
 run_sweep(make_sweep(chunk_size=4, log={log!r}, delay=0.3), store={store!r})
 """
 
@@ -260,7 +260,7 @@ def test_chunk_of_the_wrong_length_is_reported():
 
 def _sweep_suite(log, interrupt_at=None):
     """A report suite whose ``run`` takes a runner and runs the test sweep through it."""
-    from btlt_ppl.validation._result import make_result
+    from btlt_ppl.validation.results import make_result
 
     def run(profile, seed=0, progress=True, runner=None):
         ds = runner(make_sweep(chunk_size=4, log=log, interrupt_at=interrupt_at))
@@ -270,8 +270,8 @@ def _sweep_suite(log, interrupt_at=None):
 
 
 def test_interrupted_report_resumes_from_its_chunk_store(reference, tmp_path, monkeypatch):
-    from btlt_ppl import report
-    from btlt_ppl.validation._result import load_result
+    from btlt_ppl.report import build as report
+    from btlt_ppl.validation.results import load_result
 
     log, out = tmp_path / "log", tmp_path / "report"
     monkeypatch.setattr(report, "SUITES", {"sweep": "sweep_suite"})

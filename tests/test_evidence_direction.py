@@ -15,10 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from btlt_ppl import NormalGamma, RewardStats, across_library_prior
-from btlt_ppl.localize import novelty_test
-from btlt_ppl.rollout import make_localizer, run_localization
-from btlt_ppl.validation._libraries import four_corner_library, single_goal_library
+from btlt_ppl import NormalGamma, RewardStats
+from btlt_ppl.inference import across_library_prior
+from btlt_ppl.inference import novelty_test
+from btlt_ppl.learning.rollout import make_localizer, run_localization
+from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
 
 
 def _goal_entry(library, task):

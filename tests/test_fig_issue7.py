@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from btlt_ppl.paper_figures import fig_dendrogram, fig_transfer
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.results import load_result, result_settings
 from btlt_ppl.validation.similarity import adjusted_rand_index
 
 

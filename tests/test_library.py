@@ -8,7 +8,7 @@ import pytest
 from btlt_ppl.envs.exact import reward_moments
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import four_corner_suite
-from btlt_ppl.library import (
+from btlt_ppl.learning.library import (
     DEFAULT_LIBRARY_PRIOR,
     FORMAT_VERSION,
     TaskLibrary,
@@ -16,8 +16,8 @@ from btlt_ppl.library import (
     sample_pair_rewards,
     sample_pair_stats,
 )
-from btlt_ppl.normal_gamma import RewardStats, expected_variance, posterior, reward_stats
-from btlt_ppl.priors import subjective_prior
+from btlt_ppl.inference.normal_gamma import RewardStats, expected_variance, posterior, reward_stats
+from btlt_ppl.inference.priors import subjective_prior
 
 
 @pytest.fixture(scope="module")

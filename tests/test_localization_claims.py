@@ -32,8 +32,8 @@ import jax
 import numpy as np
 import pytest
 
-from btlt_ppl.rollout import run_localization
-from btlt_ppl.validation._libraries import four_corner_library
+from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.libraries import four_corner_library
 
 TARGET = 3
 NUM_SEEDS = 32

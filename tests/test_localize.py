@@ -7,8 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import special, stats
 
-from btlt_ppl import NormalGamma, RewardStats, posterior, subjective_prior
-from btlt_ppl.localize import (
+from btlt_ppl import NormalGamma, posterior, RewardStats
+from btlt_ppl.inference import subjective_prior
+from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
     log_task_posterior,

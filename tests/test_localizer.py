@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from btlt_ppl import NormalGamma, across_library_prior, subjective_prior, task_frequency_log_prior
-from btlt_ppl.localize import Localizer, novel_task_prior, task_posterior
+from btlt_ppl import NormalGamma
+from btlt_ppl.inference import across_library_prior, subjective_prior, task_frequency_log_prior
+from btlt_ppl.inference import Localizer, novel_task_prior, task_posterior
 
 NUM_TASKS, SHAPE = 4, (3, 2)
 NUM_PAIRS = 6

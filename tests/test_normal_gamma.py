@@ -11,21 +11,8 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy import integrate, stats
 
-from btlt_ppl import (
-    NormalGamma,
-    RewardStats,
-    add_reward,
-    empty_stats,
-    expected_variance,
-    mean_marginal,
-    mean_variance,
-    merge_stats,
-    posterior,
-    precision_mean,
-    precision_variance,
-    predictive,
-    reward_stats,
-)
+from btlt_ppl import NormalGamma, posterior, reward_stats, RewardStats
+from btlt_ppl.inference import add_reward, empty_stats, expected_variance, mean_marginal, mean_variance, merge_stats, precision_mean, precision_variance, predictive
 
 # The tolerance: float64 closed forms agree with the references to 1e-10 relative.
 RTOL = 1e-10
@@ -356,7 +343,7 @@ def test_predictive_rejects_a_non_positive_number_of_rewards():
 
 # --------------------------------------------------------------------------- marginal likelihood, predictive, simulation
 
-from btlt_ppl.normal_gamma import (  # noqa: E402
+from btlt_ppl.inference.normal_gamma import (  # noqa: E402
     log_gamma_half_ratio,
     log_marginal_likelihood,
     log_predictive_density,

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from btlt_ppl import NormalGamma, RewardStats, across_library_prior, mean_variance, posterior, subjective_prior
-from btlt_ppl.localize import (
+from btlt_ppl import NormalGamma, posterior, RewardStats
+from btlt_ppl.inference import across_library_prior, mean_variance, subjective_prior
+from btlt_ppl.inference import (
     Localizer,
     btlt_log_likelihood,
     novel_log_likelihood,

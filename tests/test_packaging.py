@@ -22,11 +22,16 @@ def wheel(tmp_path_factory):
     """A wheel built from a copy of the checkout (building in place would write build/ into it)."""
     tmp = tmp_path_factory.mktemp("wheel")
     source = tmp / "source"
-    shutil.copytree(
-        ROOT, source,
-        ignore=shutil.ignore_patterns(".git", ".venv", ".jax_cache", ".hypothesis", ".pytest_cache", "build",
-                                      "dist", "*.egg-info", "__pycache__", "report"),
+    generated = shutil.ignore_patterns(
+        ".git", ".venv", ".jax_cache", ".hypothesis", ".pytest_cache", "build", "dist", "*.egg-info", "__pycache__"
     )
+
+    def ignore(folder, names):
+        # The report folder a run writes at the top, not the btlt_ppl.report package.
+        top = {"report"} if Path(folder) == ROOT else set()
+        return generated(folder, names) | (top & set(names))
+
+    shutil.copytree(ROOT, source, ignore=ignore, symlinks=True)
     subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp / "dist"), str(source)],
         check=True, capture_output=True,
@@ -38,7 +43,8 @@ def wheel(tmp_path_factory):
 def test_wheel_maps_the_top_level_folders_into_btlt_ppl(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     for module in ("btlt_ppl/models/normal_gamma.py", "btlt_ppl/validation/conjugacy.py",
-                   "btlt_ppl/validation/_result.py", "btlt_ppl/paper_figures/__init__.py"):
+                   "btlt_ppl/validation/results.py", "btlt_ppl/paper_figures/__init__.py",
+                   "btlt_ppl/inference/localizer.py", "btlt_ppl/learning/rollout.py", "btlt_ppl/report/html.py"):
         assert module in names
     assert not [n for n in names if n.split("/")[0] in ("models", "validation", "paper_figures", "tests")]
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
@@ -63,7 +69,8 @@ def test_editable_install_imports_subpackages_from_outside_the_checkout(tmp_path
     code = f"{IMPORTS}; import btlt_ppl; print(btlt_ppl.models.__file__)"
     result = run_python(code, tmp_path)
     assert result.returncode == 0, result.stderr
-    assert Path(result.stdout.strip()).parent == ROOT / "models"
+    # btlt_ppl/models is a link to the top-level folder: the same files either way.
+    assert Path(result.stdout.strip()).resolve().parent == (ROOT / "models").resolve()
 
 
 def test_top_level_folders_are_not_importable_by_their_own_names(tmp_path):

@@ -9,9 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli
-from btlt_ppl.paper_figures import _common, claims, fig4_task_switching
+from btlt_ppl.paper_figures import common, claims, fig4_task_switching
 from btlt_ppl.paper_figures.claims import FIGURES, collect, render
-from btlt_ppl.validation._result import load_result, result_settings
+from btlt_ppl.validation.results import load_result, result_settings
 
 #: The variables each figure's plot and claims read.
 EXPECTED = {
@@ -109,7 +109,7 @@ def test_a_claim_verdict_follows_the_saved_numbers(results):
 
 def test_settle_step_is_the_first_step_from_which_the_condition_holds():
     ok = np.array([[0, 1, 0, 1, 1], [1, 1, 1, 1, 1], [1, 1, 1, 1, 0]], bool)
-    np.testing.assert_array_equal(_common.settle_step(ok), [4, 1, 6])
+    np.testing.assert_array_equal(common.settle_step(ok), [4, 1, 6])
 
 
 def test_cell_entries_count_moves_into_the_cell_only(results):
@@ -118,14 +118,14 @@ def test_cell_entries_count_moves_into_the_cell_only(results):
     world = GridWorld(3, 3)
     cell = lambda x, y: world.encode(x, y, 0) * world.num_actions  # noqa: E731
     pairs = np.array([cell(0, 0), cell(1, 0), cell(1, 0), cell(0, 0), cell(1, 0)])
-    np.testing.assert_array_equal(_common.cell_entries(world, pairs, (1, 0)), [1, 0, 0, 1, 0])
+    np.testing.assert_array_equal(common.cell_entries(world, pairs, (1, 0)), [1, 0, 0, 1, 0])
 
 
 def test_unknown_profile_and_unknown_size_are_rejected():
     with pytest.raises(ValueError, match="profile must be one of"):
-        _common.sizes(fig4_task_switching.PROFILES, "huge", {})
+        common.sizes(fig4_task_switching.PROFILES, "huge", {})
     with pytest.raises(ValueError, match="unknown sizes"):
-        _common.sizes(fig4_task_switching.PROFILES, "tiny", {"num_stepz": 3})
+        common.sizes(fig4_task_switching.PROFILES, "tiny", {"num_stepz": 3})
 
 
 def test_cli_figures_accepts_only_the_quick_and_paper_profiles():

@@ -77,7 +77,7 @@ def test_same_seed_gives_identical_results(tmp_path, fake_report_suite):
 
 
 def test_reward_key_reaches_suites_that_take_it_and_bad_keys_are_refused(tmp_path, fake_report_suite):
-    from btlt_ppl.validation._result import load_result, result_settings
+    from btlt_ppl.validation.results import load_result, result_settings
 
     fake_report_suite(keyed=True)
     out = tmp_path / "rep"

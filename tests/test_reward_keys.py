@@ -10,16 +10,21 @@ from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, NUM_OUTCOMES, TURN_LEFT, GridWorld
 from btlt_ppl.envs.gym_env import GridWorldEnv
 from btlt_ppl.envs.suites import four_corner_suite
-from btlt_ppl.keys import (
+from btlt_ppl.envs.keys import (
     canonical_outcomes,
     key_index,
     key_reward_moments,
     key_shape,
-    merge_outcomes,
 )
-from btlt_ppl.library import TaskLibrary, build_library, sample_outcome_stats, sample_pair_stats
-from btlt_ppl.normal_gamma import RewardStats
-from btlt_ppl.rollout import make_localizer, replay, run_localization
+from btlt_ppl.learning.library import (
+    TaskLibrary,
+    build_library,
+    merge_outcomes,
+    sample_outcome_stats,
+    sample_pair_stats,
+)
+from btlt_ppl.inference.normal_gamma import RewardStats
+from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
 
 SLIPS = (0.0, 0.01, 0.05, 0.1, 0.2)
 

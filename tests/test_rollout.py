@@ -7,8 +7,8 @@ import pytest
 from scipy import special, stats
 
 from btlt_ppl.envs.suites import four_corner_suite
-from btlt_ppl.library import build_library
-from btlt_ppl.rollout import make_localizer, replay, run_localization
+from btlt_ppl.learning.library import build_library
+from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import pytest
 import xarray as xr
 
 from btlt_ppl.validation import sbc
-from btlt_ppl.validation._result import failed_checks, load_result, save_result
+from btlt_ppl.validation.results import failed_checks, load_result, save_result
 
 
 @pytest.fixture(scope="module")

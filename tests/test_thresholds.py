@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from btlt_ppl.validation import thresholds
-from btlt_ppl.validation._result import failed_checks, load_result, result_settings, save_result
+from btlt_ppl.validation.results import failed_checks, load_result, result_settings, save_result
 
 
 @pytest.fixture(scope="module")

@@ -5,12 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from btlt_ppl import NormalGamma, RewardStats, across_library_prior, posterior
-from btlt_ppl.agents import q_learning
+from btlt_ppl import NormalGamma, posterior, RewardStats
+from btlt_ppl.inference import across_library_prior
+from btlt_ppl.learning.agents import q_learning
 from btlt_ppl.envs.grid import GridWorld
-from btlt_ppl.localize import Localizer
-from btlt_ppl.similarity import informativeness, task_distance
-from btlt_ppl.transfer import choose_source, localize, q_learning_from, target_distances
+from btlt_ppl.inference import Localizer
+from btlt_ppl.inference.similarity import informativeness, task_distance
+from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.learning.transfer import choose_source, localize, q_learning_from
 
 NUM_TASKS, NUM_PAIRS = 3, 12
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from btlt_ppl.validation import novelty
-from btlt_ppl.validation._result import all_passed, load_result, save_result
+from btlt_ppl.validation.results import all_passed, load_result, save_result
 
 
 @pytest.fixture(scope="module")

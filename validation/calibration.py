@@ -25,7 +25,7 @@ rewards so far:
 predictor                    probabilities
 ===========================  ========================================================
 ``generative``               the exact posterior of the generative model
-                             (:func:`~btlt_ppl.localize.generative_log_likelihood`)
+                             (:func:`~btlt_ppl.inference.generative_log_likelihood`)
 ``btlt``                     BTLT on the sample means (the default)
 ``btlt_posterior_mean``      BTLT on the posterior means under the moment-matched
                              across-library prior (the paper read literally)
@@ -92,22 +92,22 @@ import xarray as xr
 from scipy import stats
 from tqdm import tqdm
 
-from btlt_ppl.keys import check_reward_key, key_index
-from btlt_ppl.localize import (
+from btlt_ppl.envs.keys import check_reward_key, key_index
+from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
     log_task_posterior,
     mse_distance,
     trivial_bayes_log_likelihood,
 )
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.priors import across_library_prior
-from btlt_ppl.rollout import make_localizer
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
+from btlt_ppl.inference.priors import across_library_prior
+from btlt_ppl.learning.rollout import make_localizer
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import resolve_sizes
 from btlt_ppl.validation.sbc import OVERCONFIDENCE
-from btlt_ppl.validation.slip import explore, target_params
+from btlt_ppl.validation.kit import explore, target_params
 
 __all__ = [
     "DATA",
@@ -325,7 +325,7 @@ def run(
     progress : bool
         Progress bar over the targets.
     reward_key : {"pair", "transition"}
-        Keying of the library's statistics (:mod:`btlt_ppl.keys`). The gate
+        Keying of the library's statistics (:mod:`btlt_ppl.envs.keys`). The gate
         ``trivial_bayes_miscalibrated_under_slip`` is the paper's negative
         control and applies to pair keys only: keyed by transition the world's
         rewards are normal.

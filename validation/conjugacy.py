@@ -43,7 +43,7 @@ import xarray as xr
 from scipy import stats
 
 from btlt_ppl.models.normal_gamma import sample_nuts
-from btlt_ppl.normal_gamma import (
+from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     expected_variance,
     mean_marginal,
@@ -53,7 +53,7 @@ from btlt_ppl.normal_gamma import (
     precision_variance,
     reward_stats,
 )
-from btlt_ppl.validation._result import make_result
+from btlt_ppl.validation.results import make_result
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
 from btlt_ppl.validation.task_identity import task_identity_suite
 
@@ -165,7 +165,7 @@ def normal_gamma_conjugacy(
     Returns
     -------
     xarray.Dataset
-        A labelled result (:mod:`btlt_ppl.validation._result`): ``exact``,
+        A labelled result (:mod:`btlt_ppl.validation.results`): ``exact``,
         ``estimate``, ``mcse``, ``z``, ``r_hat`` and ``ess`` over ``quantity``;
         ``ks_statistic`` and ``ks_pvalue`` over ``marginal``; the exact
         ``posterior`` over ``param``; ``num_divergent``; checks ``z_below_4``,

@@ -8,10 +8,10 @@ Three methods, each with one level :math:`c` swept over :data:`LEVELS`:
   the running test of the anytime localizer at the fixed :math:`m = P`
   (Holm's global decision is the same at the same :math:`m`);
 - ``bayes``: :math:`P(T_{n+1} \mid \mathrm{data}) > c`
-  (:meth:`~btlt_ppl.localize.Localizer.prob_novel`).
+  (:meth:`~btlt_ppl.inference.Localizer.prob_novel`).
 
 **Grid world** (four-corner suite, random exploration, under both keyings
-of :mod:`btlt_ppl.keys` side by side along ``reward_key``): run
+of :mod:`btlt_ppl.envs.keys` side by side along ``reward_key``): run
 ``j`` targets library task ``j mod n``; the same actions and reward noise
 (common random numbers) are fed once as the library task (**in library**:
 any flag is a false novelty) and once as that task with every goal mean
@@ -28,7 +28,7 @@ laws at ``null_count`` rewards per pair, tested against the true task with a
 vanishing target prior (the target's own variance estimate, a near-classical
 Student-t :math:`p`), at or below 5 % by a one-sided binomial bound; and the reliability of :math:`P(T_{n+1})` on
 targets drawn from its own generative model (a library task or, with
-probability :math:`1/(n+1)`, a new task from :func:`~btlt_ppl.localize.novel_task_prior`)
+probability :math:`1/(n+1)`, a new task from :func:`~btlt_ppl.inference.novel_task_prior`)
 at the per-pair counts of the first ``calibration_steps`` of a grid-world run.
 """
 
@@ -40,20 +40,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation._libraries import LIBRARY_SIZES, four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import check_count as _check_count
-from btlt_ppl.validation._sizes import resolve_sizes
-from btlt_ppl.validation.slip import curve_steps, explore, target_params
+from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
+from btlt_ppl.validation.kit import curve_steps, explore, target_params
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from scipy import stats
 
-from btlt_ppl.keys import REWARD_KEYS, key_index
-from btlt_ppl.localize import novel_task_prior, novelty_posterior, novelty_test
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance
-from btlt_ppl.priors import subjective_prior
-from btlt_ppl.rollout import make_localizer
+from btlt_ppl.envs.keys import REWARD_KEYS, key_index
+from btlt_ppl.inference import novel_task_prior, novelty_posterior, novelty_test
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance
+from btlt_ppl.inference.priors import subjective_prior
+from btlt_ppl.learning.rollout import make_localizer
 
 __all__ = ["CASES", "LEVELS", "METHODS", "SIZES", "TITLE", "describe", "plot", "run"]
 

@@ -30,7 +30,7 @@ case                           sampler                                          
                                normal_gamma_model`, thinned
 ``task_identity``              categorical draws from the exact posterior of    T
                                the generative task-identity model
-                               (:func:`~btlt_ppl.localize.generative_log_likelihood`)
+                               (:func:`~btlt_ppl.inference.generative_log_likelihood`)
                                given rewards simulated from that model
 ``task_identity_misspecified``  the same posterior computed as if each key      T
                                had ``OVERCONFIDENCE`` times its rewards
@@ -72,13 +72,13 @@ import xarray as xr
 from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
-from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
-from btlt_ppl.localize import generative_log_likelihood, log_task_posterior
+from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
+from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
 from btlt_ppl.models.normal_gamma import sample_nuts
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats, sample_reward_stats
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats, sample_reward_stats
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import resolve_sizes
 
 __all__ = [
     "CASES",
@@ -120,7 +120,7 @@ _QUANTITIES = {"exact": ("M", "lambda"), "nuts": ("M", "lambda"), "task_identity
 #: independent (Talts et al., section 5.1); ``num_visits`` pair visits, drawn
 #: uniformly over the pairs of the four-corner library, make one target.
 #: ``nuts_chunk`` and ``task_chunk`` replications make one chunk of the NUTS
-#: and task-identity sweeps (:mod:`btlt_ppl.distributed`).
+#: and task-identity sweeps (:mod:`btlt_ppl.validation.sweeps`).
 SIZES = {
     "tiny": {
         "num_exact": 1000,
@@ -232,9 +232,9 @@ def _task_ranks(keys, library, count_scale, num_visits, num_draws, batch_size):
     Each replication draws :math:`T` uniformly, ``num_visits`` visits uniformly
     over the keys, and for every visited key :math:`(M, \lambda)` from task
     :math:`T`'s library posterior and the statistics of its rewards
-    (:func:`~btlt_ppl.normal_gamma.sample_reward_stats`): the generative
+    (:func:`~btlt_ppl.inference.normal_gamma.sample_reward_stats`): the generative
     task-identity model of SPEC section 6. The posterior is
-    :func:`~btlt_ppl.localize.generative_log_likelihood` of the statistics, or,
+    :func:`~btlt_ppl.inference.generative_log_likelihood` of the statistics, or,
     for the negative control, of the statistics scaled as if every key had
     ``count_scale`` times its rewards with the same mean and spread.
     """
@@ -352,7 +352,7 @@ def run(
     runner : SweepRunner, optional
         Runs the chunks of the NUTS and task-identity sweeps (in-process by
         default; a Dask client, a chunk store and resume through
-        :class:`~btlt_ppl.distributed.SweepRunner`). The exact cases are one
+        :class:`~btlt_ppl.validation.sweeps.SweepRunner`). The exact cases are one
         call: their batched rejection sampler draws for all replications at
         once, and 100,000 of them take seconds.
     **overrides

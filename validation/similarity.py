@@ -16,7 +16,7 @@ range. The **structureless** control is the same suite with :math:`\Delta =
 0`: its labels are arbitrary.
 
 Two questions, each answered by the BTLT distance
-(:func:`~btlt_ppl.similarity.task_distance`, evidence per visit) and by the
+(:func:`~btlt_ppl.inference.similarity.task_distance`, evidence per visit) and by the
 MSE distance of the paper's reference [5], :math:`\sum_p (E[M_{ip}] -
 E[M_{jp}])^2`:
 
@@ -27,8 +27,8 @@ E[M_{jp}])^2`:
 2. **Partly learned targets**: new tasks of the same centres explore at
    random; after ``checkpoints`` steps each is assigned to the library cluster
    whose tasks are nearest on average, by the informativeness-weighted BTLT
-   distance (:func:`~btlt_ppl.transfer.target_distances`) and by MSE over the
-   visited pairs (:func:`~btlt_ppl.localize.mse_distance`). The figure of merit
+   distance (:func:`~btlt_ppl.learning.transfer.target_distances`) and by MSE over the
+   visited pairs (:func:`~btlt_ppl.inference.mse_distance`). The figure of merit
    is the fraction of (target, seed) runs assigned to their own centre.
 
 Gated checks: BTLT recovers the two centres exactly between learned tasks;
@@ -54,15 +54,16 @@ from tqdm.auto import tqdm
 
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE, DEFAULT_STD_RANGE, TaskSuite, stack_tasks
-from btlt_ppl.library import TaskLibrary, build_library
-from btlt_ppl.localize import mse_distance
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.rollout import localization_scan, make_localizer
-from btlt_ppl.similarity import cluster_tasks, distance_matrix
-from btlt_ppl.transfer import target_distances
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import check_count as _check_count
-from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.learning.library import TaskLibrary, build_library
+from btlt_ppl.inference import mse_distance
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
+from btlt_ppl.learning.rollout import localization_scan, make_localizer
+from btlt_ppl.inference.similarity import distance_matrix
+from btlt_ppl.learning.clustering import cluster_tasks
+from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
 
 __all__ = [
     "MEASURES",
@@ -224,7 +225,7 @@ def _libraries(seed: int, library_sizes: tuple) -> dict[str, TaskLibrary]:
     """Both suites' libraries, learned in one :func:`build_library` call and cached per process.
 
     One call compiles once for both suites; the cache (as in
-    :mod:`btlt_ppl.validation._libraries`) lets the figures and repeated runs
+    :mod:`btlt_ppl.validation.libraries`) lets the figures and repeated runs
     reuse them.
     """
     sizes = dict(library_sizes, num_targets=0)
@@ -255,7 +256,7 @@ def _mse_matrix(post: NormalGamma):
 def library_tree(library: TaskLibrary, measure: str = "btlt", num_clusters: int = 2):
     r"""Distance matrix, cluster labels and scipy linkage of a learned library.
 
-    ``measure="btlt"``: :func:`~btlt_ppl.similarity.distance_matrix` (nats per
+    ``measure="btlt"``: :func:`~btlt_ppl.inference.similarity.distance_matrix` (nats per
     visit, uniform pair weights); ``"mse"``: :math:`\sum_p (\theta_{ip} -
     \theta_{jp})^2`. Average linkage, cut into ``num_clusters``.
     """

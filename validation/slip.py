@@ -6,14 +6,14 @@ goal is a mixture (e.g. 0 with probability :math:`1 - \mathrm{slip}/2`, -3 with
 normal, swings erratically, while BTLT, which scores per-pair *means* (normal by
 the central limit theorem), converges. The suite measures both halves on the
 four-corner suite (14 tasks, thoroughly learned libraries from
-:func:`~btlt_ppl.validation._libraries.four_corner_library`), for each slip in
+:func:`~btlt_ppl.validation.libraries.four_corner_library`), for each slip in
 :data:`SLIPS`, and, side by side along ``reward_key``, under both keyings of
-the statistics (:mod:`btlt_ppl.keys`, issue 10): by the pair :math:`(s, a)`,
+the statistics (:mod:`btlt_ppl.envs.keys`, issue 10): by the pair :math:`(s, a)`,
 the paper's, and by the observed transition :math:`(s, a, s')`, given which
 every reward is normal or constant:
 
 1. **Exact non-normality** of the rewards given each key, from
-   :func:`~btlt_ppl.keys.key_reward_moments` over every task and visitable key:
+   :func:`~btlt_ppl.envs.keys.key_reward_moments` over every task and visitable key:
    the fraction of non-normal keys (largest :math:`|\text{skewness}|` or
    :math:`|\text{excess kurtosis}|`, ``max_abs_shape``, above rounding) and
    quantiles of :math:`|\text{skewness}|` and excess kurtosis among them; and
@@ -26,7 +26,7 @@ every reward is normal or constant:
    ``j mod 14`` and uses the same key at every slip (common random numbers, so
    differences between slips are not seed noise); it is explored once and
    replayed through the transition-keyed localizer of a library learned from
-   the same draws (:func:`~btlt_ppl.rollout.replay`), so both keyings see
+   the same draws (:func:`~btlt_ppl.learning.rollout.replay`), so both keyings see
    identical rewards. The target prior is
    ``across_library_prior(tau=prior_tau)``. Per keying, method and slip:
 
@@ -39,10 +39,10 @@ every reward is normal or constant:
      settled; "for good" can only mean "to the end of the run";
    - ``num_swings``: how often the argmax changes.
 
-Every run is one jitted :func:`~btlt_ppl.rollout.localization_scan` and
+Every run is one jitted :func:`~btlt_ppl.learning.rollout.localization_scan` and
 one replay, vmapped over runs; all three methods share them. The figures of merit are reduced inside the
 jit, so memory grows with ``seed_chunk``, not with ``num_seeds``. The runs are a
-:class:`~btlt_ppl.distributed.Sweep` over slips in chunks of ``seed_chunk``
+:class:`~btlt_ppl.validation.sweeps.Sweep` over slips in chunks of ``seed_chunk``
 runs, run in-process or on a Dask cluster by ``runner``; run :math:`j` has its
 own key, so the result does not depend on the chunking.
 
@@ -68,19 +68,20 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import xarray as xr
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import check_count as _check_count
-from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
 from matplotlib.figure import Figure
 from scipy import stats
 
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import FORWARD, NUM_ACTIONS, NUM_OUTCOMES, WALL_REWARD, EnvParams
-from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
-from btlt_ppl.keys import REWARD_KEYS, canonical_outcomes, key_index, key_reward_moments
-from btlt_ppl.library import TaskLibrary
-from btlt_ppl.rollout import localization_scan, make_localizer, replay
+from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
+from btlt_ppl.envs.keys import REWARD_KEYS, canonical_outcomes, key_index, key_reward_moments
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.learning.rollout import localization_scan, make_localizer, replay
 
 __all__ = [
     "CLAIMS",
@@ -91,11 +92,9 @@ __all__ = [
     "SLIPS",
     "TITLE",
     "describe",
-    "explore",
     "plot",
     "run",
     "table",
-    "target_params",
 ]
 
 TITLE = "Non-normal slip-induced rewards: BTLT vs Trivial Bayes vs MSE"
@@ -179,15 +178,6 @@ _KEY_TAG = 5  # folded into the seed for the exploration keys
 _NORMALITY_TAG = 6
 
 
-def _check_budgets(budgets, num_steps: int) -> list[int]:
-    budgets = [_check_count("budgets entry", b) for b in budgets]
-    if not budgets or sorted(set(budgets)) != budgets or budgets[-1] > num_steps:
-        raise ValueError(
-            f"budgets must be increasing step counts in [1, num_steps={num_steps}]; got {budgets!r}"
-        )
-    return budgets
-
-
 def _check_sizes(sizes: dict) -> dict:
     slips = [float(s) for s in sizes["slips"]]
     if sorted(set(slips)) != slips or slips[0] != 0.0 or len(slips) < 2 or slips[-1] >= 1:
@@ -200,7 +190,7 @@ def _check_sizes(sizes: dict) -> dict:
     out["num_normality_samples"] = _check_count(
         "num_normality_samples", sizes["num_normality_samples"], 20
     )
-    out["budgets"] = _check_budgets(sizes["budgets"], out["num_steps"])
+    out["budgets"] = check_budgets(sizes["budgets"], out["num_steps"])
     out["prior_tau"] = _check_prior_tau(sizes["prior_tau"])
     return out
 
@@ -212,36 +202,6 @@ def _check_prior_tau(prior_tau):
     if isinstance(prior_tau, bool) or not isinstance(prior_tau, (int, float)) or not prior_tau > 0:
         raise ValueError(f"prior_tau must be 'moment' or a number > 0; got {prior_tau!r}")
     return float(prior_tau)
-
-
-def curve_steps(num_steps: int, num_points: int) -> np.ndarray:
-    """About ``num_points`` distinct step numbers, log-spaced from 1 to ``num_steps``."""
-    return np.unique(np.geomspace(1, num_steps, num_points).round().astype(int))
-
-
-def target_params(library: TaskLibrary, targets) -> EnvParams:
-    """The reward parameters of tasks ``targets``, stacked for :func:`explore`."""
-    return jax.tree.map(lambda x: jnp.asarray(x)[np.asarray(targets)], library.tasks)
-
-
-def explore(keys, params, localizer, world, num_steps: int):
-    """Random exploration of target ``params[j]`` with key ``keys[j]``, vmapped over ``j``.
-
-    A :class:`~btlt_ppl.rollout.StepRecord` with leading ``[run, step]`` axes;
-    pure, for use inside a caller's ``jit``. Random actions ignore Q-values.
-    """
-    no_q = jnp.zeros((1, world.num_states, NUM_ACTIONS))
-    scan = partial(
-        localization_scan, world=world, localizer=localizer, q_values=no_q, num_steps=num_steps
-    )
-    return jax.vmap(lambda key, p: scan(key, params=p))(keys, params)
-
-
-def _settle_step(ok):
-    """First step (1-based) from which ``ok`` holds to the end, NaN if it fails at the end."""
-    t = jnp.arange(ok.shape[-1])
-    last_bad = jnp.max(jnp.where(ok, -1, t), axis=-1)
-    return jnp.where(ok[..., -1], last_bad + 2.0, jnp.nan)
 
 
 def _method_outputs(rec, literal, targets):
@@ -270,8 +230,8 @@ def _run_metrics(rec, literal, targets, budget_index, curve_index) -> dict:
         "confident_at": confident[..., budget_index],
         "correct_curve": correct[..., curve_index],
         "confident_curve": confident[..., curve_index],
-        "steps_to_settle": _settle_step(correct),
-        "steps_to_confident": _settle_step(confident),
+        "steps_to_settle": settle_step(correct),
+        "steps_to_confident": settle_step(confident),
         "num_swings": jnp.sum(best[..., 1:] != best[..., :-1], axis=-1),
     }
 
@@ -280,7 +240,7 @@ def _run_metrics(rec, literal, targets, budget_index, curve_index) -> dict:
 def _localization_metrics(
     keys, params, targets, localizers, world, num_steps, budget_index, curve_index
 ):
-    """Metrics of each keying (:data:`~btlt_ppl.keys.REWARD_KEYS`), stacked on a leading axis.
+    """Metrics of each keying (:data:`~btlt_ppl.envs.keys.REWARD_KEYS`), stacked on a leading axis.
 
     Random exploration ignores the localizer, so the runs are explored once with
     the pair-keyed ``localizers[0]`` and replayed through the others (and
@@ -328,7 +288,7 @@ def _sample_key(
 
     Given slot :math:`j` the law is the mixture of the outcomes with
     :math:`k^* = j`, weighted by :math:`p_k`; a slot of probability 0 has its
-    outcome :math:`j`'s law, as in :func:`~btlt_ppl.keys.key_reward_moments`.
+    outcome :math:`j`'s law, as in :func:`~btlt_ppl.envs.keys.key_reward_moments`.
     """
     prob, mean, std = (
         np.asarray(x).reshape(-1, NUM_OUTCOMES)[pair]
@@ -555,7 +515,7 @@ def run(
     runner : SweepRunner, optional
         Runs the chunks of (slip, ``seed_chunk`` runs) (in-process by default;
         a Dask client, a chunk store and resume through
-        :class:`~btlt_ppl.distributed.SweepRunner`).
+        :class:`~btlt_ppl.validation.sweeps.SweepRunner`).
     **overrides
         Replace entries of ``SIZES[profile]`` (``slips``, ``num_seeds``,
         ``num_steps``, ``budgets``, ``seed_chunk``, ``num_normality_samples``,
@@ -565,7 +525,7 @@ def run(
     Returns
     -------
     xarray.Dataset
-        A labelled result over ``reward_key`` (:data:`~btlt_ppl.keys.REWARD_KEYS`),
+        A labelled result over ``reward_key`` (:data:`~btlt_ppl.envs.keys.REWARD_KEYS`),
         ``technique`` (:data:`METHODS`), ``slip``, ``budget``, ``curve_step``,
         ``run``, ``pair_kind``, ``quantile`` and ``pair`` (see the module
         docstring), with checks and ``claim_holds[claim, reward_key, slip]``.

@@ -1,8 +1,8 @@
 r"""The generative task-identity posterior against NumPyro: exact enumeration and MCMC (SPEC section 6).
 
-The closed form under test is :func:`btlt_ppl.localize.generative_log_likelihood`
+The closed form under test is :func:`btlt_ppl.inference.generative_log_likelihood`
 (a normal-gamma normalising-constant ratio per key) and its
-:func:`~btlt_ppl.localize.task_posterior`. Three cases, each a labelled
+:func:`~btlt_ppl.inference.task_posterior`. Three cases, each a labelled
 result over the dimension ``task``:
 
 ===============  ==================================================  ===================================
@@ -54,15 +54,15 @@ from btlt_ppl.models.task_identity import (
     task_identity_marginal_model,
     task_identity_model,
 )
-from btlt_ppl.validation._result import make_result
+from btlt_ppl.validation.results import make_result
 from jax.scipy.special import logsumexp
 from numpyro.contrib.funsor import config_enumerate, enum
 from numpyro.contrib.funsor import log_density as enumerated_log_density
 from numpyro.infer.util import log_density
 from scipy import stats
 
-from btlt_ppl.localize import generative_log_likelihood, log_task_posterior
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats
+from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
 
 __all__ = [
     "CASES",

@@ -12,7 +12,7 @@ target's posterior mean under the target prior against
 :math:`\mathrm{Var}[M_k] + \mathrm{Var}[M_g]` (the localizer's BTLT then scores
 the posterior mean too). The suite sweeps :data:`CONFIDENCES` :math:`\times`
 :data:`MIN_SAMPLES` on the four-corner suite (14 tasks, the shared thoroughly learned library of
-:func:`~btlt_ppl.validation._libraries.four_corner_library`):
+:func:`~btlt_ppl.validation.libraries.four_corner_library`):
 
 - **in the library** (target ``j mod 14`` of run ``j``, full library): the
   *false-novelty rate*, the fraction of runs flagged novel after each step
@@ -28,22 +28,22 @@ the posterior mean too). The suite sweeps :data:`CONFIDENCES` :math:`\times`
   is inf when more than half the runs are never flagged).
 
 Every figure of merit is given side by side along ``reward_key`` for both
-keyings of the statistics (:mod:`btlt_ppl.keys`, issue 10): by the pair
+keyings of the statistics (:mod:`btlt_ppl.envs.keys`, issue 10): by the pair
 :math:`(s, a)`, the paper's, and by the observed transition :math:`(s, a, s')`,
 given which every reward is normal or constant; transition-keyed, the novelty
 test compares per-transition means.
 
 Random exploration does not depend on the localizer, so each trajectory is
 recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
-replayed (:func:`~btlt_ppl.rollout.replay`) through a localizer whose
+replayed (:func:`~btlt_ppl.learning.rollout.replay`) through a localizer whose
 ``critical_value`` and ``novelty_min_samples`` are vmapped over the 30
 settings, under each keying (libraries learned from the same draws, keys from
 the recorded pairs and outcomes), with the full library and with the one that
 leaves out the runs' target (every leave-one-out library has 13 tasks, so one compiled function
 serves them all). The novelty flags are reduced to the figures of merit inside
-the jit. The runs are a :class:`~btlt_ppl.distributed.Sweep` over the target
+the jit. The runs are a :class:`~btlt_ppl.validation.sweeps.Sweep` over the target
 task, in chunks of ``runs_per_chunk`` runs of one target, run in-process or on
-a Dask cluster by ``runner`` (:class:`~btlt_ppl.distributed.SweepRunner`);
+a Dask cluster by ``runner`` (:class:`~btlt_ppl.validation.sweeps.SweepRunner`);
 run :math:`j` has its own key, so the result does not depend on the chunking.
 
 Checks: the flags of every run and step are non-increasing in :math:`c` and in
@@ -70,26 +70,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation._libraries import four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import check_count as _check_count
-from btlt_ppl.validation._sizes import resolve_sizes
-from btlt_ppl.validation.slip import (
-    LIBRARY,
-    _check_budgets,
-    _settle_step,
-    curve_steps,
-    explore,
-    target_params,
-)
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
+from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
+from btlt_ppl.validation.slip import LIBRARY
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from btlt_ppl.distributed import Sweep, SweepRunner, replication_keys
-from btlt_ppl.keys import REWARD_KEYS, key_index
-from btlt_ppl.library import TaskLibrary
-from btlt_ppl.rollout import make_localizer, replay
+from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
+from btlt_ppl.envs.keys import REWARD_KEYS, key_index
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.learning.rollout import make_localizer, replay
 
 __all__ = [
     "CONFIDENCES",
@@ -173,7 +167,7 @@ def _z_flags(localizer, pairs, rewards, statistic):
 #: ``(localizer, pairs, rewards) -> flags[confidence, min_samples, run, step]``.
 #: ``z`` compares each key's sample mean with the most probable task's mean,
 #: against the sampling variance of the target's mean (the default,
-#: :func:`~btlt_ppl.localize.novelty_test`);
+#: :func:`~btlt_ppl.inference.novelty_test`);
 #: ``z_posterior_mean`` is the paper read literally, the target's posterior
 #: mean under the target prior against :math:`\mathrm{Var}[M_k] + \mathrm{Var}[M_g]`.
 #: A new test (a multiplicity correction, a Bayesian novelty hypothesis) is
@@ -201,7 +195,7 @@ def _flag_metrics(test, localizer, pairs, rewards, budget_index, curve_index):
         "ever_at": ever[..., budget_index],
         "curve": flags[..., curve_index],
         "first_flag": jnp.where(first < flags.shape[-1], first + 1.0, jnp.nan),
-        "settled_flag": _settle_step(flags),
+        "settled_flag": settle_step(flags),
         # Per run ([run]), so that chunks of runs concatenate.
         "monotone_in_confidence": jnp.all(flags[1:] <= flags[:-1], axis=(0, 1, 3)),
         "monotone_in_min_samples": jnp.all(flags[:, 1:] <= flags[:, :-1], axis=(0, 1, 3)),
@@ -215,7 +209,7 @@ def _check_sizes(sizes: dict) -> dict:
     out = dict(sizes, slip=slip)
     for name in ("runs_per_task", "runs_per_chunk", "num_steps", "num_curve_points"):
         out[name] = _check_count(name, sizes[name])
-    out["budgets"] = _check_budgets(sizes["budgets"], out["num_steps"])
+    out["budgets"] = check_budgets(sizes["budgets"], out["num_steps"])
     return out
 
 
@@ -254,9 +248,9 @@ _CASES = ("in_library", "held_out")
 def _task_chunk(task, replications, seed, sizes) -> xr.Dataset:
     """Runs ``replications * 14 + task`` (target ``task``): metrics with the full and the leave-one-out library.
 
-    The chunk function of the threshold :class:`~btlt_ppl.distributed.Sweep`:
+    The chunk function of the threshold :class:`~btlt_ppl.validation.sweeps.Sweep`:
     run :math:`j` explores with key ``fold_in(fold_in(key(seed), 7), j)``,
-    once, and is replayed under every keying (:data:`~btlt_ppl.keys.REWARD_KEYS`,
+    once, and is replayed under every keying (:data:`~btlt_ppl.envs.keys.REWARD_KEYS`,
     libraries learned from the same draws). Variables ``<case>_<metric>`` for
     the cases ``in_library`` and ``held_out``.
     """
@@ -310,7 +304,7 @@ def run(
         Show a progress bar over the chunks (with the default ``runner``).
     runner : SweepRunner, optional
         Runs the chunks (in-process by default; a Dask client, a chunk store
-        and resume through :class:`~btlt_ppl.distributed.SweepRunner`).
+        and resume through :class:`~btlt_ppl.validation.sweeps.SweepRunner`).
     **overrides
         Replace entries of ``SIZES[profile]`` (``slip``, ``runs_per_task``,
         ``runs_per_chunk``, ``num_steps``, ``budgets``, ``num_curve_points``).

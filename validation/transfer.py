@@ -14,7 +14,7 @@ Each target is learned by four agents over ``num_seeds`` seeds, for the same
 number of world steps:
 
 - ``scratch``: Q-learning from zeros;
-- ``auto``: :func:`~btlt_ppl.transfer.localize_and_transfer`, random
+- ``auto``: :func:`~btlt_ppl.learning.transfer.localize_and_transfer`, random
   exploration for ``num_localize_steps`` (counted in its reward trace), then
   Q-learning from the chosen source's :math:`Q^*`;
 - ``nearest`` / ``farthest``: Q-learning from the :math:`Q^*` of the library
@@ -40,18 +40,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation._libraries import LIBRARY_SIZES, four_corner_library
-from btlt_ppl.validation._result import make_result, result_settings
-from btlt_ppl.validation._sizes import check_count as _check_count
-from btlt_ppl.validation._sizes import resolve_sizes
+from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE
 from btlt_ppl.envs.exact import reward_moments
-from btlt_ppl.normal_gamma import NormalGamma, expected_variance
-from btlt_ppl.similarity import task_distance
-from btlt_ppl.transfer import localize_and_transfer, q_learning_from
+from btlt_ppl.inference.normal_gamma import NormalGamma, expected_variance
+from btlt_ppl.inference.similarity import task_distance
+from btlt_ppl.learning.transfer import localize_and_transfer, q_learning_from
 
 __all__ = ["AGENTS", "KINDS", "SIZES", "TITLE", "describe", "novel_targets", "plot", "run"]
 

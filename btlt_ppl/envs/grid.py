@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl._checks import check_positive, concrete
+from btlt_ppl.inference.checks import check_positive, concrete
 
 __all__ = [
     "BACKWARD",

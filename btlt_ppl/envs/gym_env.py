@@ -36,6 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from btlt_ppl.envs.grid import NUM_ACTIONS, NUM_HEADINGS, EnvParams, EnvState, GridWorld
+from btlt_ppl.envs.keys import check_reward_key, key_index
 
 __all__ = ["ENV_ID", "GridWorldEnv", "register_envs"]
 
@@ -65,7 +66,7 @@ class GridWorldEnv(gymnasium.Env):
     render_mode : {None, "ansi", "rgb_array"}
     reward_key : {"pair", "transition"}
         Which flat reward key ``info["reward_key"]`` reports
-        (:func:`btlt_ppl.keys.key_index`): ``s * A + a``, or the transition
+        (:func:`btlt_ppl.envs.keys.key_index`): ``s * A + a``, or the transition
         key ``(s * A + a) * K + k*`` of the observed next state.
 
     Notes
@@ -88,9 +89,6 @@ class GridWorldEnv(gymnasium.Env):
         render_mode=None,
         reward_key: str = "pair",
     ):
-        # Imported here: btlt_ppl.keys builds on this package's exact model.
-        from btlt_ppl.keys import check_reward_key
-
         self.reward_key = check_reward_key(reward_key)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -171,8 +169,6 @@ class GridWorldEnv(gymnasium.Env):
             raise ValueError(f"action must be an integer in [0, {NUM_ACTIONS}); got {action!r}")
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        from btlt_ppl.keys import key_index
-
         previous = self.world.encode(int(self._state.x), int(self._state.y), int(self._state.heading))
         obs, state, reward, done, info = self._step_fn(
             self._next_key(), self._state, int(action), self.params

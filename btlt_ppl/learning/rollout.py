@@ -3,8 +3,8 @@ r"""Localization episodes: the agent acts in the target task while localizing (S
 One world step per scan iteration: pick an action (random exploration, or
 task switching: the greedy policy of the currently most probable library task
 with :math:`\epsilon`-exploration), step the target world, and feed the reward of
-the step's reward key (:mod:`btlt_ppl.keys`: the visited pair, or the pair and
-the observed next state) to the anytime :class:`~btlt_ppl.localize.Localizer`
+the step's reward key (:mod:`btlt_ppl.envs.keys`: the visited pair, or the pair and
+the observed next state) to the anytime :class:`~btlt_ppl.inference.Localizer`
 (BTLT, Trivial Bayes, MSE and the novelty test at once). Absorbing goals end
 an episode and the world restarts at a random start; localization counts world
 steps across episodes and keeps its statistics.
@@ -27,14 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl._checks import check_in_open_interval, check_positive
-from btlt_ppl.agents import greedy_action, random_action
+from btlt_ppl.inference.checks import check_in_open_interval, check_positive
+from btlt_ppl.learning.agents import greedy_action, random_action
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
-from btlt_ppl.keys import check_reward_key, key_index
-from btlt_ppl.library import TaskLibrary
-from btlt_ppl.localize import Localizer, LocalizerState
-from btlt_ppl.normal_gamma import NormalGamma
-from btlt_ppl.priors import across_library_prior
+from btlt_ppl.envs.keys import check_reward_key, key_index
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.inference import Localizer, LocalizerState
+from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.inference.priors import across_library_prior
 
 __all__ = [
     "POLICIES",
@@ -82,9 +82,9 @@ def make_localizer(
     """The :class:`Localizer` of ``library``, with the across-library target prior by default.
 
     ``prior_tau`` is the pseudo-count :math:`\\tau_0` of
-    :func:`~btlt_ppl.priors.across_library_prior`, used when ``target_prior``
+    :func:`~btlt_ppl.inference.priors.across_library_prior`, used when ``target_prior``
     is not given. ``statistic`` is what BTLT and the novelty test score
-    (:mod:`btlt_ppl.localize`): the target's sample mean by default, its
+    (:mod:`btlt_ppl.inference`): the target's sample mean by default, its
     posterior mean under the target prior for the paper's literal reading.
     """
     post = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
@@ -176,7 +176,7 @@ def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
     """Feed recorded keys ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely.
 
     ``pairs`` are the localizer's flat keys: the recorded pairs for a
-    pair-keyed library, :func:`~btlt_ppl.keys.key_index` of the recorded
+    pair-keyed library, :func:`~btlt_ppl.envs.keys.key_index` of the recorded
     pairs and outcomes for a transition-keyed one.
     """
 
@@ -256,9 +256,9 @@ def run_localization(
     target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
         Localizer settings (:func:`make_localizer`).
     reward_key : {"pair", "transition"}, optional
-        What the statistics are conditioned on (:mod:`btlt_ppl.keys`); it must
+        What the statistics are conditioned on (:mod:`btlt_ppl.envs.keys`); it must
         be the library's (build it with
-        :func:`~btlt_ppl.library.build_library`'s ``reward_key``), which is
+        :func:`~btlt_ppl.learning.library.build_library`'s ``reward_key``), which is
         also the default.
 
     Returns
@@ -267,7 +267,7 @@ def run_localization(
         Dims ``seed``, ``step``, ``task``: ``btlt``, ``trivial_bayes`` and
         ``generative`` (P(T_i) after each step; ``generative`` is the exact
         posterior of the generative task-identity model,
-        :func:`~btlt_ppl.localize.generative_log_likelihood`), ``mse_best`` (MSE's argmin), ``reward``,
+        :func:`~btlt_ppl.inference.generative_log_likelihood`), ``mse_best`` (MSE's argmin), ``reward``,
         ``pair`` (:math:`sA + a`), ``outcome`` (the realised outcome :math:`k`),
         ``done`` (an absorbing goal was entered), ``novel`` (the BTLT novelty
         flag), with the settings in ``attrs`` (``target_index`` is -1 for a

@@ -27,15 +27,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.cluster.hierarchy import fcluster, linkage
-from scipy.spatial.distance import squareform
 
-from btlt_ppl._checks import check_nonnegative, concrete
-from btlt_ppl.normal_gamma import NormalGamma, expected_variance, mean_variance
+from btlt_ppl.inference.checks import check_nonnegative, concrete
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance, posterior
 
-__all__ = ["cluster_tasks", "distance_matrix", "evidence_rate", "informativeness", "task_distance"]
-
-LINKAGES = ("average", "complete", "single", "weighted")
+__all__ = ["distance_matrix", "evidence_rate", "informativeness", "target_distances", "task_distance"]
 
 
 def evidence_rate(library_i: NormalGamma, library_j: NormalGamma):
@@ -107,33 +103,30 @@ def distance_matrix(library: NormalGamma, weights=None):
     return jax.vmap(one)(library)
 
 
-def cluster_tasks(distances, num_clusters: int, method: str = "average"):
-    """Hierarchical clustering of tasks from a symmetric distance matrix (scipy).
+def target_distances(library: NormalGamma, target_prior: NormalGamma, stats: RewardStats):
+    r"""BTLT distance of a partly learned target to every library task, ``[n_tasks]``.
+
+    .. math::
+
+        D(k, i) = \frac{\sum_p w_p\, \rho_p(k, i)}{\sum_p w_p}, \qquad
+        w_p = 1 - \frac{\mathrm{Var}[M_{kp} \mid \mathrm{data}]}{\mathrm{Var}[M_{kp}]},
+
+    with :math:`\rho_p` the evidence per visit
+    (:func:`evidence_rate`) between the target's
+    posterior and task :math:`i`, and :math:`w_p` its
+    :func:`informativeness` (0 on unvisited pairs, about
+    :math:`n_p/(\tau_0 + n_p)` after :math:`n_p` visits), so only what the
+    target has shown counts.
 
     Parameters
     ----------
-    distances : array [n, n]
-        Symmetric, non-negative, zero diagonal (e.g. :func:`distance_matrix`).
-    num_clusters : int
-        Clusters to cut the tree into, in ``[1, n]``.
-    method : {"average", "complete", "single", "weighted"}
-        The linkage.
-
-    Returns
-    -------
-    labels : ndarray [n]
-        Cluster labels ``1..num_clusters``.
-    tree : ndarray
-        The scipy linkage matrix, for a dendrogram.
+    library : NormalGamma
+        ``[n_tasks, P]`` posteriors (flat pairs), every :math:`\alpha > 1`.
+    target_prior : NormalGamma
+        The target's prior per flat pair, ``[P]``, :math:`\alpha > 1`.
+    stats : RewardStats
+        The target's statistics per flat pair, ``[P]``.
     """
-    d = np.array(distances, dtype=float)
-    if d.ndim != 2 or d.shape[0] != d.shape[1] or not np.allclose(d, d.T) or (d < 0).any():
-        raise ValueError(f"distances must be a symmetric non-negative square matrix; got shape {d.shape}")
-    if method not in LINKAGES:
-        raise ValueError(f"method must be one of {LINKAGES}; got {method!r}")
-    n = d.shape[0]
-    if isinstance(num_clusters, bool) or not isinstance(num_clusters, (int, np.integer)) or not 1 <= num_clusters <= n:
-        raise ValueError(f"num_clusters must be an integer in [1, {n}]; got {num_clusters!r}")
-    np.fill_diagonal(d, 0.0)
-    tree = linkage(squareform(d, checks=False), method=method)
-    return fcluster(tree, num_clusters, criterion="maxclust"), tree
+    target = posterior(target_prior, stats)
+    weights = informativeness(target, target_prior)
+    return jax.vmap(lambda task: task_distance(target, task, weights))(library)

@@ -13,7 +13,7 @@ Everything here is a pure function over NamedTuple pytrees whose fields are
 arrays of any common (broadcastable) shape, e.g. ``[tasks, states, actions]``;
 ``jit``, ``vmap`` and ``scan`` apply directly. Functions respect the caller's
 floating-point precision. Public entry points check concrete arguments eagerly
-(:mod:`btlt_ppl._checks`); under tracing the checks are skipped.
+(:mod:`btlt_ppl.inference.checks`); under tracing the checks are skipped.
 
 References
 ----------
@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpyro.distributions as dist
 from jax.scipy.special import gammaln
 
-from btlt_ppl._checks import (
+from btlt_ppl.inference.checks import (
     check_broadcastable,
     check_finite,
     check_nonnegative,

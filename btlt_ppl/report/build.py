@@ -10,23 +10,21 @@ one: an error or Ctrl-C leaves no partial report.
 
 Every suite module follows one contract: ``SIZES`` (per profile), ``TITLE``,
 ``run(profile, seed, progress) -> Dataset | DataTree`` with named checks
-(:mod:`btlt_ppl.validation._result`), ``plot(result) -> {name: Figure}``
+(:mod:`btlt_ppl.validation.results`), ``plot(result) -> {name: Figure}``
 drawing only from the result, and optionally ``describe(result) -> str``.
 A suite whose ``run`` takes ``runner`` gets a
-:class:`~btlt_ppl.distributed.SweepRunner`: its sweeps then run on the Dask
+:class:`~btlt_ppl.validation.sweeps.SweepRunner`: its sweeps then run on the Dask
 cluster of ``scheduler`` or ``dask_local``, and their chunks are stored, as
 they finish, in ``.<out>.chunks/`` beside the report, kept until the report is
 complete, so that ``resume=True`` after a crash or Ctrl-C recomputes only the
 missing chunks. A suite whose ``run`` takes ``reward_key`` gets the report's
-``reward_key`` (:mod:`btlt_ppl.keys`): the keying of the library it
+``reward_key`` (:mod:`btlt_ppl.envs.keys`): the keying of the library it
 localizes with; the slip and threshold suites take none, since they show both
 keyings side by side.
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import importlib
 import inspect
 import json
@@ -37,6 +35,8 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from btlt_ppl.report.html import render_page
 
 __all__ = ["PROFILES", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
 
@@ -77,7 +77,7 @@ class SuiteOutcome:
 
 
 def _checks(result) -> dict[str, bool]:
-    from btlt_ppl.validation._result import result_nodes
+    from btlt_ppl.validation.results import result_nodes
 
     out = {}
     for path, ds in result_nodes(result):
@@ -128,7 +128,7 @@ def _run_suite(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from btlt_ppl.validation._result import format_result, load_result, save_result
+    from btlt_ppl.validation.results import format_result, load_result, save_result
 
     module = importlib.import_module(module_name)
     start = time.perf_counter()
@@ -156,67 +156,6 @@ def _run_suite(
         description=describe(saved) if describe else "",
         table=format_result(saved),
     )
-
-
-_CSS = """
-body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
-table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}
-.pass{color:#176f2c;font-weight:600}.fail{color:#b00020;font-weight:600}
-pre{background:#f6f8fa;padding:1em;overflow-x:auto;font-size:12px}img{max-width:100%;border:1px solid #eee}
-section{margin-top:2.5em;border-top:2px solid #ddd}
-"""
-
-
-def _badge(ok: bool) -> str:
-    return '<span class="pass">pass</span>' if ok else '<span class="fail">FAIL</span>'
-
-
-def _html(
-    outcomes: list[SuiteOutcome],
-    profile: str,
-    seed: int,
-    versions: dict,
-    build: Path,
-    total: float,
-    reward_key: str = "pair",
-) -> str:
-    esc = html.escape
-    passed = all(o.passed for o in outcomes)
-    rows = []
-    for o in outcomes:
-        for check, ok in o.checks.items():
-            rows.append(f"<tr><td>{esc(o.name)}</td><td>{esc(check)}</td><td>{_badge(ok)}</td></tr>")
-    timing = "".join(
-        f"<tr><td><a href='#{esc(o.name)}'>{esc(o.title)}</a></td><td>{_badge(o.passed)}</td>"
-        f"<td>{sum(o.checks.values())}/{len(o.checks)}</td><td>{o.wall_seconds:.1f} s</td></tr>"
-        for o in outcomes
-    )
-    sections = []
-    for o in outcomes:
-        images = "".join(
-            f"<figure><img alt='{esc(f)}' src='data:image/png;base64,"
-            f"{base64.b64encode((build / f).read_bytes()).decode()}'><figcaption>{esc(f)}</figcaption></figure>"
-            for f in o.figures
-        )
-        sections.append(
-            f"<section id='{esc(o.name)}'><h2>{esc(o.title)} {_badge(o.passed)}</h2>"
-            f"<p>Wall time {o.wall_seconds:.1f} s. Result: <code>{esc(o.name)}.nc</code>.</p>"
-            f"<div class='description'>{o.description}</div>{images}"
-            f"<details><summary>Numbers and checks</summary><pre>{esc(o.table)}</pre></details></section>"
-        )
-    version_rows = "".join(f"<tr><td>{esc(k)}</td><td>{esc(v)}</td></tr>" for k, v in versions.items())
-    return f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>btlt_ppl validation report</title><style>{_CSS}</style></head>
-<body><h1>btlt_ppl validation report {_badge(passed)}</h1>
-<p>Profile <b>{esc(profile)}</b>, seed <b>{seed}</b>, library keyed by <b>{esc(reward_key)}</b>
-(slip and threshold suites: both keyings), total wall time {total:.1f} s.
-Every suite's labelled result is saved beside this page as netCDF; <code>summary.json</code> lists every check.</p>
-<h2>Suites</h2><table><tr><th>suite</th><th>status</th><th>checks passed</th><th>wall time</th></tr>{timing}</table>
-<h2>Every check</h2><table><tr><th>suite</th><th>check</th><th>result</th></tr>{"".join(rows)}</table>
-{"".join(sections)}
-<section><h2>Settings and versions</h2><table>{version_rows}</table></section>
-</body></html>
-"""
 
 
 def build_report(
@@ -260,7 +199,7 @@ def build_report(
         in ``.<out>.chunks/``.
     reward_key : {"pair", "transition"}
         Keying of the library of every suite whose ``run`` takes
-        ``reward_key`` (:mod:`btlt_ppl.keys`); recorded in ``summary.json``.
+        ``reward_key`` (:mod:`btlt_ppl.envs.keys`); recorded in ``summary.json``.
 
     Returns
     -------
@@ -282,8 +221,8 @@ def build_report(
         raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
-    from btlt_ppl.distributed import SweepRunner, dask_client
-    from btlt_ppl.keys import REWARD_KEYS
+    from btlt_ppl.validation.sweeps import SweepRunner, dask_client
+    from btlt_ppl.envs.keys import REWARD_KEYS
 
     if reward_key not in REWARD_KEYS:
         raise ReportError(f"reward_key must be one of {REWARD_KEYS}; got {reward_key!r}")
@@ -341,7 +280,7 @@ def build_report(
             },
         }
         (build / "summary.json").write_text(json.dumps(summary, indent=2))
-        (build / "index.html").write_text(_html(outcomes, profile, int(seed), versions, build, total, reward_key))
+        (build / "index.html").write_text(render_page(outcomes, profile, int(seed), versions, build, total, reward_key))
         build.chmod(0o755)
         _replace_dir(build, out)
     except BaseException:

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from btlt_ppl._checks import check_nonnegative, check_positive, concrete
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance
+from btlt_ppl.inference.checks import check_nonnegative, check_positive, concrete
+from btlt_ppl.inference.likelihoods import check_library
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance
 
 __all__ = [
     "across_library_prior",
+    "novel_task_prior",
     "subjective_prior",
     "task_frequency_log_prior",
     "within_task_prior",
@@ -188,3 +190,41 @@ def task_frequency_log_prior(counts, concentration=1.0):
         raise ValueError(f"counts must be a non-empty 1-D array of task counts; got shape {counts.shape}")
     weights = counts + concentration
     return jnp.log(weights) - jnp.log(jnp.sum(weights))
+
+
+def novel_task_prior(library: NormalGamma, tau="moment") -> NormalGamma:
+    r"""The law of a new task's per-pair reward model: across-library, with a moment-matched shape.
+
+    :func:`across_library_prior` with :math:`\tau_0` as given
+    and, per pair, the shape :math:`\alpha_0` matched to how much the
+    library's reward variances :math:`v_i = E[S_i^2]` differ: an inverse-gamma
+    variance with mean :math:`\bar v` and variance :math:`\mathrm{Var}_i(v_i)`
+    has
+
+    .. math::
+
+        \alpha_0 = 2 + \bar v^2 / \mathrm{Var}_i(v_i),
+
+    clipped to :math:`[2, \min_i \alpha_i]` (a new task's variance is never
+    better known than a learned task's). Why not the target prior's
+    :math:`\alpha_0 = 2`: the Student-t of 4 degrees of freedom with the same
+    variance is *peakier* than a learned task's near-normal law, so on pairs
+    where every task agrees (turns, walls) the novel task would gain about 0.3
+    nats per visited pair and always win. With the variance as well known as
+    the library knows it, such pairs carry no evidence either way.
+
+    Parameters
+    ----------
+    library : NormalGamma
+        ``[n_tasks, *pair_shape]`` posteriors, every :math:`\alpha_i > 1`.
+    tau : "moment" or float
+        :math:`\tau_0` of :func:`across_library_prior`.
+    """
+    check_library(library, need_variance=True)
+    variance = expected_variance(library)
+    mean = jnp.mean(variance, axis=0)
+    spread = jnp.var(variance, axis=0)
+    ceiling = jnp.min(jnp.broadcast_to(library.alpha, variance.shape), axis=0)
+    ratio = mean**2 / jnp.maximum(spread, jnp.finfo(mean.dtype).tiny)
+    alpha0 = jnp.clip(2 + ratio, 2.0, jnp.maximum(ceiling, 2.0))
+    return across_library_prior(library, tau=tau, alpha=alpha0)

@@ -1,4 +1,4 @@
-r"""Reward keys: what the reward statistics are conditioned on (issue 10).
+r"""Reward keys: what the reward statistics are conditioned on.
 
 The paper writes the reward density as :math:`f(r \mid s, a, s')` but models
 :math:`R(s, a)`, which marginalises over the next state. With slip that
@@ -25,7 +25,7 @@ Two keyings, chosen by ``reward_key``:
 Deterministic rewards. Given :math:`s'` a wall or a turn pays a constant, so
 the sample variance of its key is 0 and the library posterior's :math:`\beta`
 only grows by the prior-data conflict term of the conjugate update. A proper
-gamma prior on the precision, :data:`btlt_ppl.library.DEFAULT_LIBRARY_PRIOR`
+gamma prior on the precision, :data:`btlt_ppl.learning.library.DEFAULT_LIBRARY_PRIOR`
 (:math:`\alpha = 2`, :math:`\beta = 0.01`, an :math:`E[S^2]` floor), keeps it
 proper. The BTLT Student-t of such a key then has scale
 :math:`\sqrt{\beta_i / (\alpha_i n_k)}`, which shrinks like :math:`1/\sqrt{N n_k}`
@@ -46,7 +46,6 @@ import numpy as np
 
 from btlt_ppl.envs.exact import RewardMoments, reward_moments, reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, NUM_OUTCOMES, EnvParams, GridWorld
-from btlt_ppl.normal_gamma import RewardStats, merge_stats
 
 __all__ = [
     "REWARD_KEYS",
@@ -55,7 +54,6 @@ __all__ = [
     "key_index",
     "key_reward_moments",
     "key_shape",
-    "merge_outcomes",
 ]
 
 REWARD_KEYS = ("pair", "transition")
@@ -107,38 +105,6 @@ def key_index(world: GridWorld, reward_key: str, pair, outcome):
         return pair
     canon = jnp.asarray(canonical_outcomes(world).reshape(-1, NUM_OUTCOMES))
     return pair * NUM_OUTCOMES + canon[pair, outcome]
-
-
-def merge_outcomes(stats: RewardStats, world: GridWorld, reward_key: str) -> RewardStats:
-    r"""Merge per-outcome statistics ``[..., S, A, K]`` into the keys of ``reward_key``.
-
-    ``"pair"`` merges all :math:`K` outcomes (``[..., S, A]``); ``"transition"``
-    merges, into slot :math:`j`, the outcomes with :math:`k^* = j`
-    (``[..., S, A, K]``; a slot that is no canonical outcome gets count 0).
-    Chan's merge is exact, and merging with an empty set leaves statistics
-    unchanged, so both keyings agree wherever each pair has one next state.
-    """
-    count, mean, m2 = stats
-    if check_reward_key(reward_key) == "pair":
-        merged = RewardStats(count[..., 0], mean[..., 0], m2[..., 0])
-        for k in range(1, NUM_OUTCOMES):
-            merged = merge_stats(merged, RewardStats(count[..., k], mean[..., k], m2[..., k]))
-        return merged
-    canon = jnp.asarray(canonical_outcomes(world))
-    slots = []
-    for j in range(NUM_OUTCOMES):
-        # The first outcome of slot j is j itself (k* <= k), so start there.
-        merged = None
-        for k in range(j, NUM_OUTCOMES):
-            mask = canon[..., k] == j
-            part = RewardStats(
-                jnp.where(mask, count[..., k], 0),
-                jnp.where(mask, mean[..., k], 0),
-                jnp.where(mask, m2[..., k], 0),
-            )
-            merged = part if merged is None else merge_stats(merged, part)
-        slots.append(merged)
-    return RewardStats(*(jnp.stack(x, axis=-1) for x in zip(*slots)))
 
 
 def key_reward_moments(world: GridWorld, params: EnvParams, reward_key: str) -> RewardMoments:

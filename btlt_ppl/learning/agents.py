@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl._checks import concrete
+from btlt_ppl.inference.checks import concrete
 
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld

@@ -19,10 +19,11 @@ import xarray as xr
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
-from btlt_ppl.rollout import run_localization
-from btlt_ppl.validation._result import make_result, save_result
+from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.results import make_result, save_result
 
 __all__ = [
+    "LIBRARY",
     "PROFILE_NAMES",
     "Claim",
     "cell_entries",
@@ -39,6 +40,8 @@ __all__ = [
 ]
 
 PROFILE_NAMES = ("tiny", "quick", "paper")
+#: The thoroughly learned 14-task library of the quick and paper profiles, one place for every figure.
+LIBRARY = dict(num_tasks=14, samples_per_pair=10_000, width=10, height=10)
 QUANTILES = (0.25, 0.5, 0.75)
 #: P(true task) at or above this counts as localized, and "localization
 #: time" is the step from which it stays there (the paper gives no number).
@@ -130,7 +133,7 @@ def cell_entries(world, pairs, cell):
 
 
 def localization_runs(library, targets, num_seeds, num_steps, policy, key, progress=False, **settings):
-    """:func:`~btlt_ppl.rollout.run_localization` for each target, runs stacked as ``run = target x seed``.
+    """:func:`~btlt_ppl.learning.rollout.run_localization` for each target, runs stacked as ``run = target x seed``.
 
     Target ``t`` uses ``jax.random.fold_in(key, t)``. ``targets`` are library
     indices or ``EnvParams``; ``run_target`` holds the index (``-1`` outside

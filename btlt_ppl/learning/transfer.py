@@ -5,16 +5,16 @@ library, start learning it from the library task it resembles most instead
 of from scratch. Three steps, each a pure function:
 
 1. **Localize** (:func:`localize`): random exploration of the target for a
-   few hundred steps through the anytime :class:`~btlt_ppl.localize.Localizer`.
+   few hundred steps through the anytime :class:`~btlt_ppl.inference.Localizer`.
 2. **Choose the source** (:func:`choose_source`): when the Bayesian novelty
    posterior says novel, :math:`P(T_{n+1} \mid \mathrm{data}) > 1/2` (the
    Bayes decision under 0-1 loss), the source is the library task nearest to
    the partly learned target in the BTLT distance
-   (:func:`~btlt_ppl.similarity.task_distance`, weighted per pair by
-   :func:`~btlt_ppl.similarity.informativeness`); otherwise it is BTLT's most
+   (:func:`~btlt_ppl.inference.similarity.task_distance`, weighted per pair by
+   :func:`~btlt_ppl.inference.similarity.informativeness`); otherwise it is BTLT's most
    probable task, whose policy is then simply reused.
 3. **Learn** (:func:`q_learning_from`): epsilon-greedy Q-learning whose
-   Q-table starts at the source's :math:`Q^*` (:func:`~btlt_ppl.agents.q_learning`
+   Q-table starts at the source's :math:`Q^*` (:func:`~btlt_ppl.learning.agents.q_learning`
    with ``q_init``).
 
 :func:`localize_and_transfer` runs all three in one jitted call, vmapped over
@@ -34,14 +34,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.agents import QLearningResult, q_learning
+from btlt_ppl.learning.agents import QLearningResult, q_learning
 from btlt_ppl.envs.grid import EnvParams, GridWorld
-from btlt_ppl.keys import key_index
-from btlt_ppl.library import TaskLibrary
-from btlt_ppl.localize import Localizer, LocalizerState
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.rollout import localization_scan, make_localizer
-from btlt_ppl.similarity import informativeness, task_distance
+from btlt_ppl.envs.keys import key_index
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.inference import Localizer, LocalizerState
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
+from btlt_ppl.learning.rollout import localization_scan, make_localizer
+from btlt_ppl.inference.similarity import target_distances
 
 __all__ = [
     "NOVEL_THRESHOLD",
@@ -51,7 +51,6 @@ __all__ = [
     "localize",
     "localize_and_transfer",
     "q_learning_from",
-    "target_distances",
 ]
 
 #: The target counts as novel when :math:`P(T_{n+1} \mid \mathrm{data})`
@@ -101,40 +100,11 @@ def _flat(library: NormalGamma, num_pairs: int) -> NormalGamma:
     return NormalGamma(*(jnp.broadcast_to(jnp.reshape(x, (num_tasks, -1)), shape) for x in library))
 
 
-def target_distances(library: NormalGamma, target_prior: NormalGamma, stats: RewardStats):
-    r"""BTLT distance of a partly learned target to every library task, ``[n_tasks]``.
-
-    .. math::
-
-        D(k, i) = \frac{\sum_p w_p\, \rho_p(k, i)}{\sum_p w_p}, \qquad
-        w_p = 1 - \frac{\mathrm{Var}[M_{kp} \mid \mathrm{data}]}{\mathrm{Var}[M_{kp}]},
-
-    with :math:`\rho_p` the evidence per visit
-    (:func:`~btlt_ppl.similarity.evidence_rate`) between the target's
-    posterior and task :math:`i`, and :math:`w_p` its
-    :func:`~btlt_ppl.similarity.informativeness` (0 on unvisited pairs, about
-    :math:`n_p/(\tau_0 + n_p)` after :math:`n_p` visits), so only what the
-    target has shown counts.
-
-    Parameters
-    ----------
-    library : NormalGamma
-        ``[n_tasks, P]`` posteriors (flat pairs), every :math:`\alpha > 1`.
-    target_prior : NormalGamma
-        The target's prior per flat pair, ``[P]``, :math:`\alpha > 1`.
-    stats : RewardStats
-        The target's statistics per flat pair, ``[P]``.
-    """
-    target = posterior(target_prior, stats)
-    weights = informativeness(target, target_prior)
-    return jax.vmap(lambda task: task_distance(target, task, weights))(library)
-
-
 def choose_source(localizer: Localizer, state: LocalizerState, library: NormalGamma) -> TransferChoice:
     r"""The library task to start learning from: the nearest if the target is novel, else BTLT's argmax.
 
     Novel means :math:`P(T_{n+1} \mid \mathrm{data}) >` :data:`NOVEL_THRESHOLD`
-    (:meth:`~btlt_ppl.localize.Localizer.prob_novel`); nearest is
+    (:meth:`~btlt_ppl.inference.Localizer.prob_novel`); nearest is
     :math:`\arg\min_i D(k, i)` of :func:`target_distances`. Pure and jittable.
 
     Parameters
@@ -170,7 +140,7 @@ def localize(localizer: Localizer, keys, rewards) -> LocalizerState:
 
 
 def q_learning_from(key, world: GridWorld, params: EnvParams, q_init, num_steps: int, **kwargs) -> QLearningResult:
-    """:func:`~btlt_ppl.agents.q_learning` of one seed per row of ``q_init`` ``[k, S, A]``, vmapped.
+    """:func:`~btlt_ppl.learning.agents.q_learning` of one seed per row of ``q_init`` ``[k, S, A]``, vmapped.
 
     Row ``j`` uses ``jax.random.split(key, k)[j]`` and starts from
     ``q_init[j]``, so scratch (zeros) and transferred starts share their keys
@@ -255,9 +225,9 @@ def localize_and_transfer(
     num_localize_steps, num_learn_steps, num_seeds : int
         Sizes, each >= 1.
     epsilon, learning_rate, gamma : float
-        Q-learning's (:func:`~btlt_ppl.agents.q_learning`).
+        Q-learning's (:func:`~btlt_ppl.learning.agents.q_learning`).
     localizer : Localizer, optional
-        Default :func:`~btlt_ppl.rollout.make_localizer` of ``library``.
+        Default :func:`~btlt_ppl.learning.rollout.make_localizer` of ``library``.
 
     Returns
     -------

@@ -77,3 +77,26 @@ def check_in_open_interval(name: str, x, low: float, high: float) -> None:
         return
     if not (np.all(np.isfinite(value)) and np.all(value > low) and np.all(value < high)):
         raise ValueError(f"{name} must lie in ({low}, {high}); got {value!r}")
+
+
+def check_count(name: str, value, low: int = 1):
+    """A concrete ``value`` as an ``int``, or ``ValueError`` unless it is an integer >= ``low``.
+
+    Python and NumPy integers and integer 0-d arrays pass; booleans, floats
+    (even integral ones) and arrays do not. A tracer is returned unchecked.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    array = concrete(value)
+    if array is None:
+        return value
+    if array.ndim != 0 or not np.issubdtype(array.dtype, np.integer) or array < low:
+        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    return int(array)
+
+
+def check_choice(name: str, value, allowed: tuple) -> str:
+    """``value`` or ``ValueError`` naming the ``allowed`` choices."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}; got {value!r}")
+    return value

@@ -12,7 +12,7 @@ from functools import cache
 import jax
 
 from btlt_ppl.envs.suites import four_corner_suite, single_goal_suite
-from btlt_ppl.library import TaskLibrary, build_library
+from btlt_ppl.learning.library import TaskLibrary, build_library
 
 __all__ = ["LIBRARY_SIZES", "four_corner_library", "single_goal_library"]
 

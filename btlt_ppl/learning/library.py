@@ -23,7 +23,7 @@ goal_active               task, goal               which goal cells pay in each 
 
 Attributes hold the grid (``width``, ``height``, ``goals`` and ``absorbing`` as
 JSON), the task ``names`` (JSON), ``samples_per_pair`` and ``reward_key``
-(:mod:`btlt_ppl.keys`: ``"pair"``, or ``"transition"``, whose posteriors gain
+(:mod:`btlt_ppl.envs.keys`: ``"pair"``, or ``"transition"``, whose posteriors gain
 the ``outcome`` dimension of the canonical outcome :math:`k^*`; a file without
 the attribute is pair-keyed). Writes are atomic (a temporary file in the same
 folder, then :func:`os.replace`).
@@ -43,20 +43,21 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl._checks import check_positive
-from btlt_ppl.agents import value_iteration
+from btlt_ppl.inference.checks import check_positive
+from btlt_ppl.learning.agents import value_iteration
 from btlt_ppl.envs.exact import reward_outcomes
-from btlt_ppl.envs.grid import EnvParams, EnvState, GridWorld
+from btlt_ppl.envs.grid import NUM_OUTCOMES, EnvParams, EnvState, GridWorld
 from btlt_ppl.envs.suites import TaskSuite
-from btlt_ppl.keys import check_reward_key, key_shape, merge_outcomes
-from btlt_ppl.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.priors import subjective_prior, task_frequency_log_prior
+from btlt_ppl.envs.keys import canonical_outcomes, check_reward_key, key_shape
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, merge_stats, posterior
+from btlt_ppl.inference.priors import subjective_prior, task_frequency_log_prior
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "TaskLibrary",
     "build_library",
+    "merge_outcomes",
     "sample_outcome_stats",
     "sample_pair_rewards",
     "sample_pair_stats",
@@ -70,7 +71,7 @@ FORMAT_VERSION = 1
 #: E[S^2] = beta/(alpha-1) = 0.01 keeps deterministic pairs (walls, turns)
 #: proper, with a reward sd of order 0.1/sqrt(n) after n samples. Under
 #: transition keys every wall and turn key is deterministic, so this floor is
-#: what their BTLT t-likelihood rests on (:mod:`btlt_ppl.keys`).
+#: what their BTLT t-likelihood rests on (:mod:`btlt_ppl.envs.keys`).
 DEFAULT_LIBRARY_PRIOR = {"theta": 0.0, "tau": 1.0, "alpha": 2.0, "beta": 0.01}
 
 
@@ -100,7 +101,7 @@ class TaskLibrary:
     samples_per_pair : int
         The reward samples per pair behind ``posterior`` (0 when unknown).
     reward_key : {"pair", "transition"}
-        What the posteriors are conditioned on (:mod:`btlt_ppl.keys`).
+        What the posteriors are conditioned on (:mod:`btlt_ppl.envs.keys`).
     """
 
     world: GridWorld
@@ -164,7 +165,7 @@ class TaskLibrary:
         return jax.tree.map(lambda x: x[i], self.tasks)
 
     def log_prior(self, concentration: float = 1.0):
-        """Task-frequency log prior (:func:`btlt_ppl.priors.task_frequency_log_prior`)."""
+        """Task-frequency log prior (:func:`btlt_ppl.inference.priors.task_frequency_log_prior`)."""
         return task_frequency_log_prior(self.counts, concentration)
 
     def subset(self, indices) -> TaskLibrary:
@@ -287,6 +288,38 @@ class TaskLibrary:
         return self.to_dataset().identical(other.to_dataset())
 
 
+def merge_outcomes(stats: RewardStats, world: GridWorld, reward_key: str) -> RewardStats:
+    r"""Merge per-outcome statistics ``[..., S, A, K]`` into the keys of ``reward_key``.
+
+    ``"pair"`` merges all :math:`K` outcomes (``[..., S, A]``); ``"transition"``
+    merges, into slot :math:`j`, the outcomes with :math:`k^* = j`
+    (``[..., S, A, K]``; a slot that is no canonical outcome gets count 0).
+    Chan's merge is exact, and merging with an empty set leaves statistics
+    unchanged, so both keyings agree wherever each pair has one next state.
+    """
+    count, mean, m2 = stats
+    if check_reward_key(reward_key) == "pair":
+        merged = RewardStats(count[..., 0], mean[..., 0], m2[..., 0])
+        for k in range(1, NUM_OUTCOMES):
+            merged = merge_stats(merged, RewardStats(count[..., k], mean[..., k], m2[..., k]))
+        return merged
+    canon = jnp.asarray(canonical_outcomes(world))
+    slots = []
+    for j in range(NUM_OUTCOMES):
+        # The first outcome of slot j is j itself (k* <= k), so start there.
+        merged = None
+        for k in range(j, NUM_OUTCOMES):
+            mask = canon[..., k] == j
+            part = RewardStats(
+                jnp.where(mask, count[..., k], 0),
+                jnp.where(mask, mean[..., k], 0),
+                jnp.where(mask, m2[..., k], 0),
+            )
+            merged = part if merged is None else merge_stats(merged, part)
+        slots.append(merged)
+    return RewardStats(*(jnp.stack(x, axis=-1) for x in zip(*slots)))
+
+
 def sample_pair_rewards(key, world: GridWorld, params: EnvParams, samples_per_pair: int):
     """Rewards of ``samples_per_pair`` steps from every state and action: ``[S, A, m]``.
 
@@ -347,7 +380,7 @@ def sample_pair_stats(
     r"""Statistics of ``samples_per_pair`` rewards of every pair, per reward key.
 
     :func:`sample_outcome_stats` merged by
-    :func:`~btlt_ppl.keys.merge_outcomes`: over all outcomes for
+    :func:`merge_outcomes`: over all outcomes for
     ``reward_key="pair"`` (``[S, A]``, exactly the law of :func:`reward_stats`
     of :func:`sample_pair_rewards`), over outcomes with one next state for
     ``"transition"`` (``[S, A, K]``). The same ``key`` gives the same draws
@@ -409,7 +442,7 @@ def build_library(
         Discount of value iteration.
     reward_key : {"pair", "transition"}
         Condition the statistics on :math:`(s, a)` (the paper's, default) or on
-        :math:`(s, a, s')` (:mod:`btlt_ppl.keys`). Keys that are never
+        :math:`(s, a, s')` (:mod:`btlt_ppl.envs.keys`). Keys that are never
         reached keep ``prior``, which stays a valid library posterior.
     """
     if key is None:

@@ -1,0 +1,456 @@
+r"""The anytime localizer: every method's evidence, updated in ``O(n_tasks)`` per reward (SPEC section 3).
+
+One reward changes the statistics of one key, so each running sum in
+:class:`LocalizerState` (BTLT, Trivial Bayes, the generative model, MSE, the
+novelty test's rejections, the novel task :math:`T_{n+1}`) is updated by
+removing that key's old term and adding its new one, with the per-key terms of
+:mod:`btlt_ppl.inference.likelihoods` and :mod:`btlt_ppl.inference.novelty`;
+:meth:`Localizer.recompute` sums the same terms over all keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from btlt_ppl.inference.checks import check_count, check_in_open_interval, concrete
+from btlt_ppl.inference.likelihoods import (
+    LibraryTables,
+    btlt_term,
+    check_library,
+    check_pairs,
+    check_statistic,
+    generative_increment,
+    generative_term,
+    library_tables,
+    novel_term,
+    sq_dist_term,
+    trivial_term,
+)
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, add_reward, empty_stats, posterior
+from btlt_ppl.inference.novelty import (
+    Contrast,
+    NoveltyResult,
+    check_correction,
+    critical_z,
+    exceeds,
+    novelty_decision,
+    null_contrast,
+    t_p_value,
+)
+from btlt_ppl.inference.priors import novel_task_prior
+from btlt_ppl.inference.task_posterior import (
+    check_log_prior,
+    check_prior_novel,
+    log_task_posterior,
+    task_posterior,
+    with_novel_prior,
+)
+
+__all__ = ["METHODS", "Localizer", "LocalizerState"]
+
+#: Methods that give task probabilities (MSE gives only an argmin).
+METHODS = ("btlt", "trivial_bayes", "generative")
+
+
+class LocalizerState(NamedTuple):
+    r"""Running sums of the anytime localizer (BlackJAX-style state).
+
+    Parameters
+    ----------
+    stats : RewardStats
+        The target's statistics per flat pair, ``[P]``.
+    log_lik_btlt : array
+        ``[n_tasks]`` :func:`btlt_log_likelihood`.
+    log_lik_trivial : array
+        ``[n_tasks]`` :func:`trivial_bayes_log_likelihood`.
+    log_lik_generative : array
+        ``[n_tasks]`` :func:`generative_log_likelihood`, accumulated as the sum
+        of one-step predictives (the chain rule of the same number).
+    sq_dist_mse : array
+        ``[n_tasks]`` :func:`mse_distance`.
+    num_exceed : int array
+        ``[n_tasks]``: for task :math:`i`, the number of tested pairs rejected
+        against task :math:`i`, so the target is novel against :math:`g` iff
+        ``num_exceed[g] > 0``. Integer, hence exact under any update order.
+    log_lik_novel : array
+        Scalar :func:`novel_log_likelihood` of the novel task :math:`T_{n+1}`.
+    num_steps : int array
+        Rewards seen so far.
+    """
+
+    stats: RewardStats
+    log_lik_btlt: jnp.ndarray
+    log_lik_trivial: jnp.ndarray
+    log_lik_generative: jnp.ndarray
+    sq_dist_mse: jnp.ndarray
+    num_exceed: jnp.ndarray
+    log_lik_novel: jnp.ndarray
+    num_steps: jnp.ndarray
+
+
+class _PairTerms(NamedTuple):
+    btlt: jnp.ndarray
+    trivial: jnp.ndarray
+    sq_dist: jnp.ndarray
+    exceed: jnp.ndarray
+    novel: jnp.ndarray
+
+
+_STATIC_FIELDS = ("statistic", "correction")
+
+
+@dataclasses.dataclass(frozen=True)
+class Localizer:
+    r"""The anytime BTLT localizer: ``O(n_tasks)`` per reward (SPEC section 3).
+
+    One reward changes the statistics of one pair, so each running sum in
+    :class:`LocalizerState` is updated by removing that pair's old term and
+    adding its new one, at the cost of one gather of ``n_tasks`` numbers; a
+    full recompute costs :math:`O(n_{\mathrm{tasks}} P)`. The generative
+    model's log-likelihood grows by the log predictive of the new reward, the
+    chain rule of its closed form.
+
+    Removing and re-adding terms accumulates rounding error of order
+    :math:`\epsilon \cdot` (number of updates) :math:`\cdot` (the size of a
+    term). In float64 this stays orders of magnitude below 1e-9 relative to the
+    sums over thousands of steps (tested); in float32 long runs should call
+    :meth:`recompute` now and then.
+
+    Multiplicity corrections (``correction`` of :meth:`build`): the running
+    count needs one fixed level, so ``"bonferroni"`` and ``"holm"`` count
+    pairs with Student-t :math:`p_t \le (1-c)/m` (:func:`novelty_test`) at a
+    fixed :math:`m` = ``num_comparisons`` (default :math:`P`, an upper bound
+    on the number of tested pairs, so the family-wise error over pairs stays at
+    most :math:`1 - c` at every step but is conservative early on). Holm's
+    global decision equals Bonferroni's at the same :math:`m`; the exact test
+    with :math:`m` = the pairs tested so far, and Holm's per-pair rejections,
+    are the ``O(P)`` recompute-on-demand :meth:`novelty`.
+
+    The Bayesian novelty hypothesis :math:`T_{n+1}` (:func:`novel_log_likelihood`)
+    is a running sum like the others, ``O(1)`` per reward, with
+    :func:`novel_task_prior` as the law of a new task; :meth:`novelty_posterior`
+    gives the ``[n_tasks + 1]`` posterior.
+
+    The localizer is a pytree: build it with :meth:`build`, close over it or
+    pass it through ``jit``; ``init``, ``update`` and ``posterior`` are pure
+    and ``update`` may be used inside ``lax.scan`` and ``vmap``. Its numbers
+    are leaves (so settings can be vmapped with :meth:`replace`); the static
+    choices ``statistic`` and ``correction`` are part of its tree structure.
+
+    Parameters
+    ----------
+    tables : LibraryTables
+        The library's quantities, **pair-major** ``[P, n_tasks]`` so that an
+        update gathers one contiguous row.
+    target_prior : NormalGamma
+        The target's prior per flat pair, ``[P]``.
+    log_prior : array
+        Normalised ``[n_tasks]`` log prior over tasks.
+    min_samples : int array
+        Likelihood threshold (default 1).
+    critical_value : array
+        :math:`\Phi^{-1}((1+c)/2)` of the uncorrected novelty test.
+    novelty_min_samples : int array
+        Novelty-test threshold (default 7).
+    confidence : array
+        :math:`c`, for the on-demand :meth:`novelty`.
+    log_prior_novel : array
+        ``[n_tasks + 1]`` log prior of the library tasks and :math:`T_{n+1}` (last).
+    novel_prior : NormalGamma
+        The law of a new task per flat pair, ``[P]``.
+    pair_level : array
+        :math:`(1 - c)/m`, the per-pair level of the Student-t :math:`p_t`
+        of a corrected test (unused when ``correction="none"``).
+    statistic : {"sample_mean", "posterior_mean"}
+        What BTLT, :math:`T_{n+1}` and the novelty test score (static).
+    correction : {"none", "bonferroni", "holm"}
+        The running novelty test (static).
+    """
+
+    tables: LibraryTables
+    target_prior: NormalGamma
+    log_prior: jnp.ndarray
+    min_samples: jnp.ndarray
+    critical_value: jnp.ndarray
+    novelty_min_samples: jnp.ndarray
+    confidence: jnp.ndarray
+    log_prior_novel: jnp.ndarray
+    novel_prior: NormalGamma
+    pair_level: jnp.ndarray
+    statistic: str = "sample_mean"
+    correction: str = "none"
+
+    @classmethod
+    def build(
+        cls,
+        library: NormalGamma,
+        target_prior: NormalGamma,
+        log_prior=None,
+        min_samples=1,
+        confidence=0.95,
+        novelty_min_samples=7,
+        correction="none",
+        num_comparisons=None,
+        prior_novel=None,
+        novel_prior=None,
+        statistic="sample_mean",
+    ) -> Localizer:
+        r"""Check the arguments and precompute the library tables.
+
+        Parameters
+        ----------
+        library : NormalGamma
+            ``[n_tasks, *pair_shape]`` posteriors, every :math:`\alpha_i > 1`.
+            Pairs are flattened in ``np.ravel_multi_index`` order: for a
+            ``[n, S, A]`` library, pair ``s * A + a``.
+        target_prior : NormalGamma
+            The target's prior, broadcasting to ``pair_shape`` (e.g.
+            :func:`~btlt_ppl.across_library_prior` or a scalar
+            :func:`~btlt_ppl.subjective_prior`): it gives :math:`E[M_k]` for
+            MSE, and is what ``statistic="posterior_mean"`` scores under.
+        log_prior : array, optional
+            ``[n_tasks]`` log prior (e.g. :func:`~btlt_ppl.task_frequency_log_prior`);
+            uniform by default.
+        min_samples : int
+            Pairs with fewer samples are left out of the likelihoods.
+        confidence : float
+            The novelty test's :math:`c \in (0, 1)`.
+        novelty_min_samples : int
+            Pairs with fewer samples are not tested for novelty.
+        correction : {"none", "bonferroni", "holm"}
+            Multiplicity correction of the running novelty count (class docstring).
+        num_comparisons : int, optional
+            The fixed :math:`m` of a correction; default :math:`P`, the number of pairs.
+        prior_novel : float, optional
+            :math:`\rho = P(T_{n+1}) \in (0, 1)`; default :math:`1/(n_{\mathrm{tasks}} + 1)`.
+        novel_prior : NormalGamma, optional
+            The law of a new task, broadcasting to ``pair_shape``; default
+            :func:`novel_task_prior` of ``library``.
+        statistic : {"sample_mean", "posterior_mean"}
+            What is scored (module docstring); the sample mean by default.
+
+        Raises
+        ------
+        ValueError
+            On a shape mismatch, a library :math:`\alpha \le 1` (named), a bad
+            ``log_prior``, ``confidence`` or ``prior_novel`` outside (0, 1), an
+            unknown ``correction`` or ``statistic``, or a threshold or
+            ``num_comparisons`` that is not an integer >= 1.
+        """
+        shape = check_library(library, need_variance=True)
+        target_prior.validate()
+        check_pairs(
+            shape[1:], **{f"target_prior.{k}": v for k, v in target_prior._asdict().items()}
+        )
+        check_in_open_interval("confidence", confidence, 0.0, 1.0)
+        check_count("min_samples", min_samples)
+        check_count("novelty_min_samples", novelty_min_samples)
+        check_correction(correction)
+        check_statistic(statistic, target_prior)
+        check_prior_novel(prior_novel)
+        num_tasks, num_pairs = shape[0], math.prod(shape[1:])
+        if num_comparisons is None:
+            num_comparisons = num_pairs
+        check_count("num_comparisons", num_comparisons)
+        dtype = jnp.result_type(float, *library)
+        if log_prior is None:
+            log_prior = jnp.zeros(num_tasks, dtype)
+        check_log_prior(log_prior, num_tasks)
+        flat = NormalGamma(
+            *(jnp.broadcast_to(x, shape).reshape(num_tasks, num_pairs) for x in library)
+        )
+        tables = LibraryTables(*(x.T for x in library_tables(flat)))
+        if novel_prior is None:
+            novel_prior = novel_task_prior(library)
+        novel_prior.validate()
+        check_pairs(
+            shape[1:], **{f"novel_prior.{k}": v for k, v in novel_prior._asdict().items()}
+        )
+
+        def flat_pairs(ng):
+            return NormalGamma(
+                *(jnp.broadcast_to(jnp.asarray(x, dtype), shape[1:]).reshape(num_pairs) for x in ng)
+            )
+
+        corrected = correction != "none"
+        return cls(
+            tables=tables,
+            target_prior=flat_pairs(target_prior),
+            log_prior=log_task_posterior(jnp.asarray(log_prior, dtype)),
+            min_samples=jnp.asarray(min_samples),
+            critical_value=critical_z(confidence, num_comparisons if corrected else 1),
+            novelty_min_samples=jnp.asarray(novelty_min_samples),
+            confidence=jnp.asarray(confidence, dtype),
+            log_prior_novel=with_novel_prior(log_prior, num_tasks, prior_novel, dtype),
+            novel_prior=flat_pairs(novel_prior),
+            pair_level=jnp.asarray((1 - confidence) / num_comparisons if corrected else 0.0, dtype),
+            statistic=statistic,
+            correction=correction,
+        )
+
+    def replace(self, **changes) -> Localizer:
+        """A copy with some fields replaced (:func:`dataclasses.replace`), e.g. to stack settings for ``vmap``."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def num_pairs(self) -> int:
+        """``P``, the number of flat pairs."""
+        return self.tables.theta.shape[0]
+
+    @property
+    def num_tasks(self) -> int:
+        """The number of library tasks."""
+        return self.tables.theta.shape[1]
+
+    def _rejected(self, contrast: Contrast):
+        if self.correction == "none":
+            return exceeds(contrast, self.critical_value)
+        return t_p_value(contrast) <= self.pair_level
+
+    def _terms(
+        self, tables: LibraryTables, prior: NormalGamma, novel: NormalGamma, stats: RewardStats
+    ) -> _PairTerms:
+        # Broadcasting rule: ``tables`` is [..., n_tasks], prior and stats [...].
+        stats_b = RewardStats(*(x[..., None] for x in stats))
+        target = posterior(NormalGamma(*(x[..., None] for x in prior)), stats_b)
+        scored = stats_b.mean if self.statistic == "sample_mean" else target.theta
+        contrast = null_contrast(tables, stats_b, target, self.statistic)
+        tested = stats_b.count >= self.novelty_min_samples
+        return _PairTerms(
+            btlt=btlt_term(tables, scored, stats_b.count, self.min_samples),
+            trivial=trivial_term(tables, stats_b, self.min_samples),
+            sq_dist=sq_dist_term(tables, target.theta, stats_b.count, self.min_samples),
+            exceed=(tested & self._rejected(contrast)).astype(jnp.int32),
+            novel=novel_term(novel, scored[..., 0], stats.count, self.min_samples),
+        )
+
+    def init(self) -> LocalizerState:
+        """The state before any reward: empty statistics, all sums 0."""
+        dtype = self.tables.theta.dtype
+        zeros = jnp.zeros(self.num_tasks, dtype)
+        return LocalizerState(
+            stats=empty_stats(self.num_pairs, dtype),
+            log_lik_btlt=zeros,
+            log_lik_trivial=zeros,
+            log_lik_generative=zeros,
+            sq_dist_mse=zeros,
+            num_exceed=jnp.zeros(self.num_tasks, jnp.int32),
+            log_lik_novel=jnp.zeros((), dtype),
+            num_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def update(self, state: LocalizerState, pair, reward) -> LocalizerState:
+        r"""Add one reward at flat ``pair``: every sum :math:`\leftarrow` sum :math:`-` old term :math:`+` new term.
+
+        ``O(n_tasks)``; pure and jittable.
+
+        Raises
+        ------
+        ValueError
+            When a concrete ``pair`` is not an integer in ``[0, P)``.
+        """
+        value = concrete(pair)
+        if value is not None and (
+            value.ndim != 0
+            or not np.issubdtype(value.dtype, np.integer)
+            or not 0 <= value < self.num_pairs
+        ):
+            raise ValueError(f"pair must be an integer in [0, {self.num_pairs}); got {pair!r}")
+        row = LibraryTables(*(x[pair] for x in self.tables))
+        prior = NormalGamma(*(x[pair] for x in self.target_prior))
+        novel = NormalGamma(*(x[pair] for x in self.novel_prior))
+        old_stats = RewardStats(*(x[pair] for x in state.stats))
+        new_stats = add_reward(old_stats, reward)
+        old = self._terms(row, prior, novel, old_stats)
+        new = self._terms(row, prior, novel, new_stats)
+        return LocalizerState(
+            stats=RewardStats(*(x.at[pair].set(v) for x, v in zip(state.stats, new_stats))),
+            log_lik_btlt=state.log_lik_btlt + (new.btlt - old.btlt),
+            log_lik_trivial=state.log_lik_trivial + (new.trivial - old.trivial),
+            log_lik_generative=state.log_lik_generative + generative_increment(row, old_stats, reward),
+            sq_dist_mse=state.sq_dist_mse + (new.sq_dist - old.sq_dist),
+            num_exceed=state.num_exceed + (new.exceed - old.exceed),
+            log_lik_novel=state.log_lik_novel + (new.novel - old.novel),
+            num_steps=state.num_steps + 1,
+        )
+
+    def recompute(self, state: LocalizerState) -> LocalizerState:
+        """Every sum recomputed from ``state.stats`` over all pairs, ``O(n_tasks P)``."""
+        terms = self._terms(self.tables, self.target_prior, self.novel_prior, state.stats)
+        btlt, trivial, sq_dist, exceed, novel = (jnp.sum(x, axis=0, dtype=x.dtype) for x in terms)
+        stats_b = RewardStats(*(x[:, None] for x in state.stats))
+        generative = jnp.sum(generative_term(self.tables, stats_b), axis=0)
+        return state._replace(
+            log_lik_btlt=btlt,
+            log_lik_trivial=trivial,
+            log_lik_generative=generative,
+            sq_dist_mse=sq_dist,
+            num_exceed=exceed,
+            log_lik_novel=novel,
+        )
+
+    def _log_likelihood(self, state: LocalizerState, method: str):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+        return {
+            "btlt": state.log_lik_btlt,
+            "trivial_bayes": state.log_lik_trivial,
+            "generative": state.log_lik_generative,
+        }[method]
+
+    def posterior(self, state: LocalizerState, method: str = "btlt"):
+        r""":math:`P(T_i \mid \mathrm{data})` by ``"btlt"``, ``"trivial_bayes"`` or ``"generative"``, ``[n_tasks]``."""
+        return task_posterior(self._log_likelihood(state, method), self.log_prior)
+
+    def best_task(self, state: LocalizerState, method: str = "btlt"):
+        r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""
+        if method == "mse":
+            return jnp.argmin(state.sq_dist_mse)
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS + ('mse',)}; got {method!r}")
+        return jnp.argmax(self._log_likelihood(state, method) + self.log_prior)
+
+    def is_novel(self, state: LocalizerState):
+        """The running novelty test against BTLT's most probable task: ``num_exceed[g] > 0``."""
+        return state.num_exceed[self.best_task(state)] > 0
+
+    def novelty(self, state: LocalizerState, correction: str = "holm") -> NoveltyResult:
+        r"""The exact novelty test against :math:`g` from ``state.stats``, ``O(P)`` (recompute on demand).
+
+        :func:`novelty_test` with :math:`m` = the pairs tested so far (flat
+        ``[P]`` fields), where the running :meth:`is_novel` uses the build's
+        fixed critical value. With ``correction="none"`` the two agree.
+
+        Raises
+        ------
+        ValueError
+            On an unknown ``correction``.
+        """
+        check_correction(correction)
+        g = self.best_task(state)
+        tables = LibraryTables(*(x[:, g] for x in self.tables))
+        target = posterior(self.target_prior, state.stats)
+        contrast = null_contrast(tables, state.stats, target, self.statistic)
+        return novelty_decision(contrast, state.stats.count, self.confidence, self.novelty_min_samples, correction)
+
+    def novelty_posterior(self, state: LocalizerState):
+        r"""``[n_tasks + 1]`` :math:`P(T_i \mid \mathrm{data})`: BTLT's library tasks and :math:`T_{n+1}` last (:func:`novelty_posterior`)."""
+        log_lik = jnp.append(state.log_lik_btlt, state.log_lik_novel)
+        return task_posterior(log_lik, self.log_prior_novel)
+
+    def prob_novel(self, state: LocalizerState):
+        r""":math:`P(T_{n+1} \mid \mathrm{data})`, the Bayesian probability that the target is novel."""
+        return self.novelty_posterior(state)[-1]
+
+
+jax.tree_util.register_dataclass(
+    Localizer,
+    data_fields=[f.name for f in dataclasses.fields(Localizer) if f.name not in _STATIC_FIELDS],
+    meta_fields=list(_STATIC_FIELDS),
+)
