@@ -63,7 +63,6 @@ _MOVED = {
             "add_reward",
             "btlt_log_likelihood",
             "empty_stats",
-            "expected_variance",
             "log_task_posterior",
             "mean_marginal",
             "mean_variance",
@@ -86,6 +85,8 @@ _MOVED = {
     },
     "EnvState": "btlt_ppl.envs.grid",
 }
+#: Names of btlt_ppl 0.1 that moved and were renamed: old name -> (module, new name).
+_RENAMED = {"expected_variance": ("btlt_ppl.inference", "variance_mean")}
 
 
 def __getattr__(name):
@@ -97,4 +98,12 @@ def __getattr__(name):
             stacklevel=2,
         )
         return getattr(_importlib.import_module(_MOVED[name]), name)
+    if name in _RENAMED:
+        module, new = _RENAMED[name]
+        _warnings.warn(
+            f"btlt_ppl.{name} is deprecated and goes away in the next release; use {module}.{new}",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(_importlib.import_module(module), new)
     raise AttributeError(f"module 'btlt_ppl' has no attribute {name!r}")

@@ -39,6 +39,17 @@ MOVED = {
     "btlt_ppl.validation._sizes": ("btlt_ppl.validation.sizes",),
 }
 
+#: Old module -> {old name: (module, new name)} for names renamed in the move.
+RENAMED = {
+    "btlt_ppl.normal_gamma": {"expected_variance": ("btlt_ppl.inference.normal_gamma", "variance_mean")},
+    "btlt_ppl.localize": {
+        "expected_variance": ("btlt_ppl.inference.normal_gamma", "variance_mean"),
+        # 0.1's METHODS held the posterior methods only.
+        "METHODS": ("btlt_ppl.inference.localizer", "POSTERIOR_METHODS"),
+    },
+    "btlt_ppl.transfer": {"localize": ("btlt_ppl.learning.rollout", "replay_state")},
+}
+
 
 def _public(module) -> dict:
     names = getattr(module, "__all__", None) or [n for n in vars(module) if not n.startswith("_")]
@@ -60,6 +71,8 @@ class _Loader(importlib.abc.Loader):
         exported = {}
         for target in targets:
             exported.update(_public(importlib.import_module(target)))
+        for old, (target, new) in RENAMED.get(module.__name__, {}).items():
+            exported[old] = getattr(importlib.import_module(target), new)
         module.__dict__.update(exported)
         module.__all__ = sorted(exported)
 

@@ -56,7 +56,7 @@ from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     add_reward,
     empty_stats,
-    expected_variance,
+    variance_mean,
     mean_marginal,
     posterior,
     precision_mean,
@@ -142,7 +142,7 @@ samples = sample_nuts(
 exact = {
     "mean": post.theta,  # E[M]
     "precision": precision_mean(post),  # E[lambda] = alpha'/beta'
-    "variance": expected_variance(post),  # E[S^2] = beta'/(alpha' - 1)
+    "variance": variance_mean(post),  # E[S^2] = beta'/(alpha' - 1)
 }
 result = assert_matches_mcmc(exact, samples)
 for name, z, threshold in zip(result.names, result.z, result.threshold):

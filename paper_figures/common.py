@@ -20,6 +20,7 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.kit import settle_step
 from btlt_ppl.validation.results import make_result, save_result
 
 __all__ = [
@@ -99,19 +100,6 @@ def save_figure(fig: Figure, out_dir, name: str) -> Path:
 
 
 # --------------------------------------------------------------------------- measurements
-
-
-def settle_step(ok):
-    """First 1-based step from which ``ok`` holds to the end, along the last axis.
-
-    ``num_steps + 1`` where ``ok`` fails at the last step (never settled, a
-    right-censored time).
-    """
-    ok = np.asarray(ok, bool)
-    num_steps = ok.shape[-1]
-    holds_to_end = np.flip(np.logical_and.accumulate(np.flip(ok, -1), axis=-1), -1)
-    first = np.argmax(holds_to_end, axis=-1) + 1
-    return np.where(holds_to_end[..., -1], first, num_steps + 1)
 
 
 def quartiles(x, axis=0):

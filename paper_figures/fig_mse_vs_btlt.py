@@ -26,7 +26,7 @@ from .fig3_random_exploration import PROFILES
 from .fig_trivial_bayes import SLIPS, two_slip_runs
 
 NAME = "fig_mse_vs_btlt"
-METHODS = ("mse", "btlt", "trivial_bayes")
+SHOWN_METHODS = ("mse", "btlt", "trivial_bayes")
 #: "Many more samples": MSE's median settle step at least this many times BTLT's.
 MANY_MORE = 2
 
@@ -37,9 +37,9 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     runs = two_slip_runs(size, seed, progress)
     target = runs["target"][:, None]
     best = {"mse": runs["mse_best"], "btlt": runs["btlt"].argmax(-1), "trivial_bayes": runs["trivial_bayes"].argmax(-1)}
-    settle = np.stack([common.settle_step(best[m] == target) for m in METHODS], axis=1)
+    settle = np.stack([common.settle_step(best[m] == target) for m in SHOWN_METHODS], axis=1)
     data = {"settle_step": (("slip", "method", "run"), settle)}
-    coords = {"slip": list(SLIPS), "method": list(METHODS), "run": np.arange(len(runs["target"]))}
+    coords = {"slip": list(SLIPS), "method": list(SHOWN_METHODS), "run": np.arange(len(runs["target"]))}
     settings = dict(profile=profile, seed=seed, policy="random", **size)
     return common.finish(NAME, data, coords, settings, claims, out_dir)
 
@@ -47,7 +47,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
 def claims(ds) -> list[Claim]:
     """The paper's MSE claims, measured on ``ds``."""
     steps = result_settings(ds)["num_steps"]
-    settle = {(s, m): ds.settle_step.sel({"slip": s, "method": m}).values for s in SLIPS for m in METHODS}
+    settle = {(s, m): ds.settle_step.sel({"slip": s, "method": m}).values for s in SLIPS for m in SHOWN_METHODS}
     settled = (settle[0.01, "mse"] <= steps).mean()
     ratio = {s: np.median(settle[s, "mse"]) / np.median(settle[s, "btlt"]) for s in SLIPS}
     slower = [ratio[s] >= MANY_MORE for s in SLIPS]
@@ -89,7 +89,7 @@ def plot(nc_path, out_dir=None) -> Path:
     steps = result_settings(ds)["num_steps"]
     fig = Figure(figsize=(12, 4.5), layout="constrained")
     for ax, slip in zip(fig.subplots(1, 2), SLIPS):
-        for method in METHODS:
+        for method in SHOWN_METHODS:
             values = ds.settle_step.sel({"slip": slip, "method": method}).values
             ax.ecdf(np.where(values > steps, np.inf, values), label=method.replace("_", " "))
         ax.set(title=f"slip {slip:g}: settle step (answer right to the end)", xlabel="world steps",

@@ -28,7 +28,7 @@ from .fig3_random_exploration import PROFILES
 
 NAME = "fig_transition_keys"
 SLIP = 0.1
-METHODS = ("btlt", "trivial_bayes")
+SHOWN_METHODS = ("btlt", "trivial_bayes")
 
 
 def compute(
@@ -67,7 +67,7 @@ def compute(
     }
     coords = {
         "reward_key": list(REWARD_KEYS),
-        "method": list(METHODS),
+        "method": list(SHOWN_METHODS),
         "quantile": list(common.QUANTILES),
         "step": np.arange(1, size["num_steps"] + 1),
         "run": np.arange(len(target)),
@@ -80,7 +80,7 @@ def claims(ds) -> list[Claim]:
     """Issue 10's claim: transition keys localize at slip 0.1 where pair keys do not."""
     steps = ds.sizes["step"]
     rows = []
-    for method in METHODS:
+    for method in SHOWN_METHODS:
         rate = {
             k: float(ds.final_correct.sel({"reward_key": k, "method": method}).values.mean())
             for k in REWARD_KEYS
@@ -112,9 +112,9 @@ def plot(nc_path, out_dir=None) -> Path:
     nc_path = Path(nc_path)
     ds = load_result(nc_path)
     fig = Figure(figsize=(11, 4.5), layout="constrained")
-    axes = fig.subplots(1, len(METHODS), sharey=True)
+    axes = fig.subplots(1, len(SHOWN_METHODS), sharey=True)
     steps = ds.step.values
-    for ax, method in zip(axes, METHODS):
+    for ax, method in zip(axes, SHOWN_METHODS):
         for reward_key in REWARD_KEYS:
             q = ds.p_true_quartiles.sel({"reward_key": reward_key, "method": method}).values
             ax.fill_between(steps, q[0], q[2], alpha=0.25)

@@ -29,7 +29,7 @@ from .fig3_random_exploration import PROFILES
 
 NAME = "fig_trivial_bayes"
 SLIPS = (0.0, 0.01)
-METHODS = ("btlt", "trivial_bayes")
+SHOWN_METHODS = ("btlt", "trivial_bayes")
 
 
 def two_slip_runs(size: dict, seed: int, progress: bool = False) -> dict:
@@ -38,7 +38,7 @@ def two_slip_runs(size: dict, seed: int, progress: bool = False) -> dict:
     Returns ``{"btlt", "trivial_bayes"}: [slip, run, step, task]``,
     ``"mse_best": [slip, run, step]``, ``"target": [run]``.
     """
-    out = {m: [] for m in (*METHODS, "mse_best")}
+    out = {m: [] for m in (*SHOWN_METHODS, "mse_best")}
     for slip in SLIPS:
         library = four_corner_library(
             slip=slip, seed=seed, **{k: size[k] for k in ("num_tasks", "samples_per_pair", "width", "height")}
@@ -57,7 +57,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     size = common.sizes(PROFILES, profile, overrides)
     runs = two_slip_runs(size, seed, progress)
     target = runs["target"]
-    probs = np.stack([runs[m] for m in METHODS], axis=1)  # slip, method, run, step, task
+    probs = np.stack([runs[m] for m in SHOWN_METHODS], axis=1)  # slip, method, run, step, task
     p_true = np.take_along_axis(probs, target[None, None, :, None, None], axis=-1)[..., 0]
     best = np.argmax(probs, axis=-1)
     data = {
@@ -67,7 +67,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     }
     coords = {
         "slip": list(SLIPS),
-        "method": list(METHODS),
+        "method": list(SHOWN_METHODS),
         "quantile": list(common.QUANTILES),
         "step": np.arange(1, size["num_steps"] + 1),
         "run": np.arange(len(target)),
@@ -80,7 +80,7 @@ def claims(ds) -> list[Claim]:
     """The paper's Trivial Bayes claims, measured on ``ds``."""
     correct = {s: ds.final_correct.sel({"slip": s, "method": "trivial_bayes"}).values.mean() for s in SLIPS}
     btlt_correct = ds.final_correct.sel({"slip": 0.01, "method": "btlt"}).values.mean()
-    swings = {m: ds.swings.sel({"slip": 0.01, "method": m}).values for m in METHODS}
+    swings = {m: ds.swings.sel({"slip": 0.01, "method": m}).values for m in SHOWN_METHODS}
     erratic = np.median(swings["trivial_bayes"]) > np.median(swings["btlt"])
     no_convergence = correct[0.01] < 0.5
     steps = ds.sizes["step"]
@@ -116,14 +116,14 @@ def plot(nc_path, out_dir=None) -> Path:
     axes = fig.subplots(1, 3)
     steps = ds.step.values
     for ax, slip in zip(axes, SLIPS):
-        for method in METHODS:
+        for method in SHOWN_METHODS:
             q = ds.p_true_quartiles.sel({"slip": slip, "method": method}).values
             ax.fill_between(steps, q[0], q[2], alpha=0.25)
             ax.plot(steps, q[1], label=method.replace("_", " "))
         ax.set(title=f"slip {slip:g}: P(true task), median and IQR", xlabel="world steps", ylim=(-0.02, 1.02))
         ax.legend()
-    data = [ds.swings.sel({"slip": s, "method": m}).values for s in SLIPS for m in METHODS]
-    labels = [f"{m.replace('_', ' ')}\nslip {s:g}" for s in SLIPS for m in METHODS]
+    data = [ds.swings.sel({"slip": s, "method": m}).values for s in SLIPS for m in SHOWN_METHODS]
+    labels = [f"{m.replace('_', ' ')}\nslip {s:g}" for s in SLIPS for m in SHOWN_METHODS]
     axes[2].boxplot(data, tick_labels=labels)
     axes[2].set(title="argmax swings per run", ylabel="changes of the most probable task")
     fig.suptitle("Trivial Bayes vs BTLT, random exploration")

@@ -59,6 +59,9 @@ def fake_report_suite(monkeypatch):
 
     def install(**kwargs):
         monkeypatch.setitem(sys.modules, "fake_suite", _fake_suite(**kwargs))
-        monkeypatch.setattr(report, "SUITES", {"fake": "fake_suite"})
+        from btlt_ppl.validation.registry import SuiteEntry
+
+        keyed = kwargs.get("keyed", False)
+        monkeypatch.setattr(report, "SUITES", (SuiteEntry("fake", "fake_suite", reward_key=keyed),))
 
     return install

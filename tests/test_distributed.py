@@ -266,15 +266,19 @@ def _sweep_suite(log, interrupt_at=None):
         ds = runner(make_sweep(chunk_size=4, log=log, interrupt_at=interrupt_at))
         return make_result("sweep", dict(ds.data_vars), {"ran": True}, {}, coords=ds.coords)
 
-    return types.SimpleNamespace(SIZES={}, TITLE="sweep", run=run, plot=lambda result: {})
+    sizes = {profile: {} for profile in ("tiny", "quick", "paper")}
+    return types.SimpleNamespace(
+        SIZES=sizes, TITLE="sweep", run=run, plot=lambda result: {}, describe=lambda result: "<p>sweep</p>"
+    )
 
 
 def test_interrupted_report_resumes_from_its_chunk_store(reference, tmp_path, monkeypatch):
     from btlt_ppl.report import build as report
+    from btlt_ppl.validation.registry import SuiteEntry
     from btlt_ppl.validation.results import load_result
 
     log, out = tmp_path / "log", tmp_path / "report"
-    monkeypatch.setattr(report, "SUITES", {"sweep": "sweep_suite"})
+    monkeypatch.setattr(report, "SUITES", (SuiteEntry("sweep", "sweep_suite", runner=True),))
     monkeypatch.setitem(sys.modules, "sweep_suite", _sweep_suite(log, interrupt_at=12))
     with pytest.raises(KeyboardInterrupt):
         report.build_report(out, profile="tiny", progress=False)

@@ -1,6 +1,7 @@
 """Imports run one way, from the edge down to the math (SPEC section 8), and no private name crosses a module."""
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -95,7 +96,7 @@ def test_imports_run_down_the_layers_only(name, path):
     for target, names, line in imports(name, path):
         if not target.startswith("btlt_ppl"):
             if own == "math" and not any(target == t or target.startswith(t + ".") for t in MATH_THIRD_PARTY):
-                if target.split(".")[0] not in ("__future__", "dataclasses", "math", "typing", "functools"):
+                if target.split(".")[0] not in sys.stdlib_module_names:
                     wrong.append(f"line {line}: the math layer imports {target}")
             continue
         full = [target] + [f"{target}.{n}" for n in names]

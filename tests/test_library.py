@@ -16,7 +16,7 @@ from btlt_ppl.learning.library import (
     sample_pair_rewards,
     sample_pair_stats,
 )
-from btlt_ppl.inference.normal_gamma import RewardStats, expected_variance, posterior, reward_stats
+from btlt_ppl.inference.normal_gamma import RewardStats, variance_mean, posterior, reward_stats
 from btlt_ppl.inference.priors import subjective_prior
 
 
@@ -49,8 +49,8 @@ def test_library_expected_variance_tracks_the_exact_variance(suite, library):
         subjective_prior(**DEFAULT_LIBRARY_PRIOR),
         RewardStats(jnp.full(exact.mean.shape, float(n)), exact.mean, n * exact.variance),
     )
-    estimate = np.asarray(expected_variance(library.posterior))[0]
-    target = np.asarray(expected_variance(ideal))
+    estimate = np.asarray(variance_mean(library.posterior))[0]
+    target = np.asarray(variance_mean(ideal))
     noisy = np.asarray(exact.variance) > 0.5
     # The sample variance of n rewards has relative sd sqrt((excess kurtosis + 2) / n)
     # (to first order); 5 sd over ~100 noisy pairs is a ~1e-4 false-alarm rate.

@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from scipy import integrate, stats
 
 from btlt_ppl import NormalGamma, posterior, reward_stats, RewardStats
-from btlt_ppl.inference import add_reward, empty_stats, expected_variance, mean_marginal, mean_variance, merge_stats, precision_mean, precision_variance, predictive
+from btlt_ppl.inference import add_reward, empty_stats, variance_mean, mean_marginal, mean_variance, merge_stats, precision_mean, precision_variance, predictive
 
 # The tolerance: float64 closed forms agree with the references to 1e-10 relative.
 RTOL = 1e-10
@@ -106,14 +106,14 @@ def test_derived_moments_match_scipy_at_extremes():
     t = stats.t(2 * alpha, theta, np.sqrt(beta / (alpha * tau)))
     lam = stats.gamma(alpha, scale=1 / beta)
     assert_allclose(mean_variance(ng), t.var(), rtol=RTOL)
-    assert_allclose(expected_variance(ng), stats.invgamma(alpha, scale=beta).mean(), rtol=RTOL)
+    assert_allclose(variance_mean(ng), stats.invgamma(alpha, scale=beta).mean(), rtol=RTOL)
     assert_allclose(precision_mean(ng), lam.mean(), rtol=RTOL)
     assert_allclose(precision_variance(ng), lam.var(), rtol=RTOL)
 
 
 def test_variances_are_infinite_where_alpha_at_most_one():
     ng = NormalGamma(0.0, 1.0, jnp.array([0.5, 1.0]), 1.0)
-    assert np.all(np.isinf(mean_variance(ng))) and np.all(np.isinf(expected_variance(ng)))
+    assert np.all(np.isinf(mean_variance(ng))) and np.all(np.isinf(variance_mean(ng)))
 
 
 def test_mean_marginal_and_predictive_match_scipy_student_t_at_extremes():
@@ -179,7 +179,7 @@ def test_results_are_the_same_with_and_without_jit():
         (add_reward, (stats_, rewards[:, 0])),
         (merge_stats, (stats_, reward_stats(rewards))),
         (mean_variance, (prior,)),
-        (expected_variance, (prior,)),
+        (variance_mean, (prior,)),
         (lambda ng: mean_marginal(ng).log_prob(0.5), (prior,)),
         (lambda ng: predictive(ng, 3).log_prob(0.5), (prior,)),
     ]

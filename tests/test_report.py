@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli, report
+from btlt_ppl.validation.registry import entry
 
 matplotlib.use("Agg")
 runner = CliRunner()
@@ -97,11 +98,11 @@ def test_tiny_report_of_every_real_suite_has_every_section(tmp_path):
 
     out = tmp_path / "rep"
     outcomes = report.build_report(out, profile="tiny", seed=0, progress=False)
-    assert [o.name for o in outcomes] == list(report.SUITES)
+    assert [o.name for o in outcomes] == [row.name for row in report.SUITES]
     page = (out / "index.html").read_text()
     summary = json.loads((out / "summary.json").read_text())
     for o in outcomes:
-        title = importlib.import_module(report.SUITES[o.name]).TITLE
+        title = importlib.import_module(entry(o.name).module).TITLE
         assert f"id='{o.name}'" in page and title.split(":")[0] in page
         assert (out / f"{o.name}.nc").exists() and o.figures
         assert all((out / f).exists() for f in o.figures)

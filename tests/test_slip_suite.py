@@ -85,10 +85,12 @@ def test_rates_are_fractions_and_mse_has_no_probability(result):
     assert np.isnan(result.confident_rate.sel(technique="mse")).all()
     assert np.isfinite(result.confident_rate.sel(technique="btlt")).all()
     # Settling needs the argmax to be right at the last step.
-    settled = np.isfinite(result.steps_to_settle)
-    assert np.all(
-        result.steps_to_settle.values[settled.values] <= result_settings(result)["num_steps"]
-    )
+    num_steps = result_settings(result)["num_steps"]
+    steps = result.steps_to_settle.values
+    assert np.all((steps >= 1) & (steps <= num_steps + 1))
+    # Settling needs the argmax to be right at the last step; num_steps + 1 is a run that never settled.
+    settled = steps <= num_steps
+    np.testing.assert_allclose(result.settled_fraction.values, settled.mean(axis=-1))
 
 
 def test_the_same_seed_gives_identical_numbers(result):
@@ -105,7 +107,7 @@ def test_plot_draws_from_a_saved_result(result, tmp_path):
     text = slip.describe(loaded)
     assert "Trivial Bayes" in text and "transition-keyed" in text and "<table" in text
     table = slip.table(loaded)
-    assert table.shape[0] == len(slip.METHODS) * loaded.sizes["slip"]
+    assert table.shape[0] == len(slip.TECHNIQUES) * loaded.sizes["slip"]
     assert list(table["mean swings"].columns) == ["pair", "transition"]
 
 

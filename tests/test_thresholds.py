@@ -44,7 +44,7 @@ def test_a_flag_at_least_once_bounds_the_flag_now(result):
     assert np.all(result.false_novelty_ever >= result.false_novelty_rate)
     assert np.all(result.detection_ever >= result.detection_rate)
     detected = np.isfinite(result.first_detection)
-    settled = np.isfinite(result.settled_detection)
+    settled = result.settled_detection <= result_settings(result)["num_steps"]
     assert np.all(detected | ~settled)
     assert np.all(
         result.first_detection.values[settled.values]

@@ -12,7 +12,8 @@ from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.inference import Localizer
 from btlt_ppl.inference.similarity import informativeness, task_distance
 from btlt_ppl.inference.similarity import target_distances
-from btlt_ppl.learning.transfer import choose_source, localize, q_learning_from
+from btlt_ppl.learning.rollout import replay_state as localize
+from btlt_ppl.learning.transfer import choose_source, q_learning_from
 
 NUM_TASKS, NUM_PAIRS = 3, 12
 

@@ -45,7 +45,7 @@ from scipy import stats
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
-    expected_variance,
+    variance_mean,
     mean_marginal,
     mean_variance,
     posterior,
@@ -64,6 +64,7 @@ __all__ = [
     "SIZES",
     "SUITES",
     "TITLE",
+    "describe",
     "normal_gamma_conjugacy",
     "plot",
     "run",
@@ -96,7 +97,7 @@ _SAMPLE_DIMS = ("chain", "draw")
 
 
 def _exact(ng: NormalGamma) -> np.ndarray:
-    values = (ng.theta, mean_variance(ng), precision_mean(ng), precision_variance(ng), expected_variance(ng))
+    values = (ng.theta, mean_variance(ng), precision_mean(ng), precision_variance(ng), variance_mean(ng))
     return np.array([float(v) for v in values])
 
 
@@ -283,3 +284,27 @@ def plot(result: xr.DataTree) -> dict:
     ax.invert_yaxis()
     fig.tight_layout()
     return {"z_scores": fig}
+
+
+def describe(result: xr.DataTree) -> str:
+    """A short paragraph of what the numbers show: how many comparisons, the largest ``|z|``, any failure."""
+    rows = []
+    for path, node in result.subtree_with_keys:
+        ds = node.to_dataset()
+        if "z" not in ds.data_vars:
+            continue
+        dim = ds.z.dims[0]
+        rows += [(f"{path} {name}", float(z)) for name, z in zip(ds[dim].values, ds.z.values)]
+    if not rows:
+        return "<p>No exact-versus-MCMC comparison in this result.</p>"
+    label, worst = max(rows, key=lambda row: abs(row[1]))
+    failed = [name for name, z in rows if abs(z) > Z_MAX]
+    verdict = (
+        "every one within the bound"
+        if not failed
+        else f"{len(failed)} outside the bound ({', '.join(failed[:5])}{', ...' if len(failed) > 5 else ''})"
+    )
+    return (
+        f"<p>{len(rows)} closed-form quantities compared with MCMC estimates, each as "
+        f"z = (estimate - exact) / MCSE: {verdict}. The largest |z| is {abs(worst):.2f} ({label}).</p>"
+    )

@@ -13,7 +13,7 @@ from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.learning.rollout import localization_scan
 from btlt_ppl.validation.sizes import check_count
 
-__all__ = ["check_budgets", "curve_steps", "explore", "settle_step", "target_params"]
+__all__ = ["censored_median", "check_budgets", "curve_steps", "explore", "settle_step", "target_params"]
 
 
 def check_budgets(budgets, num_steps: int) -> list[int]:
@@ -50,7 +50,23 @@ def explore(keys, params, localizer, world, num_steps: int):
 
 
 def settle_step(ok):
-    """First step (1-based) from which ``ok`` holds to the end, NaN if it fails at the end."""
+    r"""First 1-based step from which ``ok`` holds to the end of the last axis.
+
+    .. math:: \tau = 2 + \max\,\{t : \neg\,\mathrm{ok}_t\} \quad (t = 0, \dots, N - 1;\ \max \emptyset = -1)
+
+    so a run that holds throughout settles at step 1, and one that fails at its
+    last step gets :math:`N + 1`: a right-censored time (never NaN). Accepts
+    NumPy or JAX booleans ``[..., N]``; returns integers ``[...]``.
+    """
+    ok = jnp.asarray(ok, bool)
     t = jnp.arange(ok.shape[-1])
-    last_bad = jnp.max(jnp.where(ok, -1, t), axis=-1)
-    return jnp.where(ok[..., -1], last_bad + 2.0, jnp.nan)
+    return jnp.max(jnp.where(ok, -1, t), axis=-1) + 2
+
+
+def censored_median(steps, num_steps: int, axis=-1):
+    r"""Median of settle steps along ``axis``, a censored step (``> num_steps``) counted as :math:`+\infty`.
+
+    The median is therefore ``inf`` when more than half the runs never settled.
+    """
+    steps = np.asarray(steps, float)
+    return np.median(np.where(steps > num_steps, np.inf, steps), axis=axis)

@@ -51,15 +51,16 @@ from scipy import stats
 
 from btlt_ppl.envs.keys import REWARD_KEYS, key_index
 from btlt_ppl.inference import novel_task_prior, novelty_posterior, novelty_test
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean
 from btlt_ppl.inference.priors import subjective_prior
 from btlt_ppl.learning.rollout import make_localizer
 
-__all__ = ["CASES", "LEVELS", "METHODS", "SIZES", "TITLE", "describe", "plot", "run"]
+__all__ = ["CASES", "LEVELS", "DETECTORS", "SIZES", "TITLE", "describe", "plot", "run"]
 
 TITLE = "Novelty detection: the paper's z-test vs Bonferroni vs the Bayesian novel task"
 
-METHODS = ("paper_z", "bonferroni", "bayes")
+#: The novelty detectors compared (the ``technique`` coordinate of the result).
+DETECTORS = ("paper_z", "bonferroni", "bayes")
 LEVELS = (0.8, 0.9, 0.95, 0.99, 0.999)
 CASES = ("in_library", "novel")
 NOMINAL = 0.95
@@ -134,7 +135,7 @@ def _flags(localizer, keys, rewards):
         return jnp.concatenate([tests, bayes], axis=1).T  # [method * level, step]
 
     flags = jax.vmap(one_run)(keys, rewards)
-    return flags.reshape(flags.shape[0], len(METHODS), num_levels, -1).transpose(1, 2, 0, 3)
+    return flags.reshape(flags.shape[0], len(DETECTORS), num_levels, -1).transpose(1, 2, 0, 3)
 
 
 def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dict:
@@ -145,7 +146,7 @@ def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dic
     """
     task = NormalGamma(*(x[0] for x in library))
     shape = task.theta.shape
-    sd = jnp.sqrt(expected_variance(task))
+    sd = jnp.sqrt(variance_mean(task))
     key_mean, key_m2 = jax.random.split(key)
     mean = task.theta + sd / np.sqrt(count) * jax.random.normal(key_mean, (num_reps, *shape))
     m2 = sd**2 * jax.random.chisquare(key_m2, count - 1, (num_reps, *shape))
@@ -291,7 +292,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         "calibration_is_novel": (("calibration_rep",), hit),
     }
     coords = {
-        "reward_key": list(REWARD_KEYS), "case": list(CASES), "technique": list(METHODS), "level": list(LEVELS), "curve_step": steps,
+        "reward_key": list(REWARD_KEYS), "case": list(CASES), "technique": list(DETECTORS), "level": list(LEVELS), "curve_step": steps,
         "run": np.arange(num_runs), "correction": list(rates),
         "prob_bin": [f"<{b}" for b in RELIABILITY_BINS] + [f">={RELIABILITY_BINS[-1]}"],
     }
@@ -319,7 +320,7 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
     for row, reward_key in zip(over_time.subplots(len(keys), 2, sharey=True, squeeze=False), keys):
         for ax, case, label in zip(row, CASES, ("false novelty", "detection")):
             one = result.sel(reward_key=reward_key, case=case, level=NOMINAL)
-            for m in METHODS:
+            for m in DETECTORS:
                 ax.plot(steps, one.flag_rate_curve.sel(technique=m), label=f"{m} (now)")
                 ax.plot(steps, one.ever_flagged_curve.sel(technique=m), ls=":", label=f"{m} (ever)")
             ax.set(xscale="log", ylim=(-0.02, 1.02), xlabel="world steps", ylabel=f"{label} rate",
@@ -328,7 +329,7 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
     trade = Figure(figsize=(6 * len(keys), 5), layout="constrained")
     for ax, reward_key in zip(np.atleast_1d(trade.subplots(1, len(keys))), keys):
         one = result.sel(reward_key=reward_key)
-        for m in METHODS:
+        for m in DETECTORS:
             ax.plot(one.ever_flagged.sel(case="in_library", technique=m),
                     one.ever_flagged.sel(case="novel", technique=m), "o-", label=m)
         ax.plot([0, 1], [0, 1], color="grey", lw=0.8)
@@ -354,7 +355,7 @@ def describe(result: xr.Dataset) -> str:
             f"{m}: false novelty {float(at.ever_flagged.sel(case='in_library', technique=m)):.0%}, detection "
             f"{float(at.ever_flagged.sel(case='novel', technique=m)):.0%} (median first flag "
             f"{float(at.median_first_flag.sel(case='novel', technique=m)):.0f} steps)"
-            for m in METHODS
+            for m in DETECTORS
         )
         one = result.sel(reward_key=reward_key)
         gap = (one.ever_flagged.sel(case="novel") - one.ever_flagged.sel(case="in_library")).max("level")

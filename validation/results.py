@@ -38,20 +38,25 @@ __all__ = [
     "result_nodes",
     "result_settings",
     "save_result",
+    "VERSIONED",
+    "versions",
 ]
 
 _ENGINE = "h5netcdf"
-_VERSIONED = ("btlt-ppl", "jax", "numpyro", "arviz", "xarray")
+#: The packages whose versions every result records.
+VERSIONED = ("btlt-ppl", "jax", "numpyro", "arviz", "xarray")
 
 
-def _versions() -> dict[str, str]:
+def versions(packages=VERSIONED) -> dict[str, str]:
+    """The installed version of each of ``packages`` (``"not installed"`` where absent)."""
+
     def one(package):
         try:
             return version(package)
         except PackageNotFoundError:
             return "not installed"
 
-    return {package: one(package) for package in _VERSIONED}
+    return {package: one(package) for package in packages}
 
 
 def make_result(name: str, data_vars: dict, checks: dict[str, bool], settings: dict, coords=None) -> xr.Dataset:
@@ -84,7 +89,7 @@ def make_result(name: str, data_vars: dict, checks: dict[str, bool], settings: d
         name=name,
         passed=int(all(checks.values())),
         settings=json.dumps(settings, sort_keys=True),
-        versions=json.dumps(_versions(), sort_keys=True),
+        versions=json.dumps(versions(), sort_keys=True),
     )
     return ds
 

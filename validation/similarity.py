@@ -61,6 +61,7 @@ from btlt_ppl.learning.rollout import localization_scan, make_localizer
 from btlt_ppl.inference.similarity import distance_matrix
 from btlt_ppl.learning.clustering import cluster_tasks
 from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.validation import kit
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count as _check_count
 from btlt_ppl.validation.sizes import resolve_sizes
@@ -336,12 +337,6 @@ def _check_sizes(sizes: dict) -> dict:
     return out
 
 
-def _settle_index(correct):
-    """First checkpoint index from which ``correct`` holds to the end (last axis); ``len`` when never."""
-    holds = np.flip(np.logical_and.accumulate(np.flip(correct, -1), axis=-1), -1)
-    return np.where(holds[..., -1], np.argmax(holds, axis=-1), correct.shape[-1])
-
-
 def _one_suite(sizes: dict, seed: int, structureless: bool, progress: bool) -> dict:
     library, labels, targets, target_labels = two_centre_library(sizes, seed, structureless)
     trees = [library_tree(library, measure) for measure in MEASURES]
@@ -422,7 +417,8 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     diff_mean, diff_se = diff.mean(1), diff.std(1, ddof=1) / np.sqrt(num_targets)
     checkpoints = np.array(sizes["checkpoints"])
     settle = checkpoints.tolist() + [checkpoints[-1] + 1]
-    settle_step = np.array(settle)[_settle_index(correct)]
+    # The first checkpoint from which the argmax is right to the end (the last one when never).
+    settle_step = np.array(settle)[np.asarray(kit.settle_step(correct)) - 1]
     n = 2 * sizes["num_per_cluster"]
     dims = ("suite", "measure")
     data_vars = {

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["check_count", "resolve_sizes"]
+__all__ = ["PROFILES", "check_count", "resolve_sizes"]
+
+#: The size profiles every suite defines, smallest first.
+PROFILES = ("tiny", "quick", "paper")
 
 
 def resolve_sizes(table: dict, profile: str, overrides: dict) -> dict:

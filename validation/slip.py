@@ -21,7 +21,7 @@ every reward is normal or constant:
    rewards drawn from three representative pairs of task 0
    (:data:`PAIR_KINDS`), given the pair or, transition-keyed, given the pair's
    key of largest variance.
-2. **Localization** by each method of :data:`METHODS` under random exploration,
+2. **Localization** by each method of :data:`TECHNIQUES` under random exploration,
    ``num_seeds`` runs of ``num_steps`` world steps; run ``j`` targets task
    ``j mod 14`` and uses the same key at every slip (common random numbers, so
    differences between slips are not seed noise); it is explored once and
@@ -35,8 +35,9 @@ every reward is normal or constant:
      :math:`P(\text{target}) \ge 0.95` (Bayesian methods only);
    - ``steps_to_settle``: the first step from which the argmax is right to the
      end of the run (``steps_to_confident``: from which
-     :math:`P(\text{target}) \ge 0.95` to the end), NaN for a run that has not
-     settled; "for good" can only mean "to the end of the run";
+     :math:`P(\text{target}) \ge 0.95` to the end), ``num_steps + 1`` for a
+     run that has not settled (:func:`~btlt_ppl.validation.kit.settle_step`);
+     "for good" can only mean "to the end of the run";
    - ``num_swings``: how often the argmax changes.
 
 Every run is one jitted :func:`~btlt_ppl.learning.rollout.localization_scan` and
@@ -68,7 +69,14 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import xarray as xr
-from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
+from btlt_ppl.validation.kit import (
+    censored_median,
+    check_budgets,
+    curve_steps,
+    explore,
+    settle_step,
+    target_params,
+)
 from btlt_ppl.validation.libraries import four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count as _check_count
@@ -86,7 +94,7 @@ from btlt_ppl.learning.rollout import localization_scan, make_localizer, replay
 __all__ = [
     "CLAIMS",
     "CONFIDENT",
-    "METHODS",
+    "TECHNIQUES",
     "PAIR_KINDS",
     "SIZES",
     "SLIPS",
@@ -106,7 +114,7 @@ SLIPS = (0.0, 0.01, 0.05, 0.1, 0.2)
 #: ``btlt_posterior_mean`` is BTLT read literally, scoring the target's
 #: posterior mean under the target prior; ``generative`` is the exact
 #: posterior of the generative task-identity model.
-METHODS = ("btlt", "btlt_posterior_mean", "generative", "trivial_bayes", "mse")
+TECHNIQUES = ("btlt", "btlt_posterior_mean", "generative", "trivial_bayes", "mse")
 #: The methods with a posterior over tasks; MSE has only an argmin.
 PROBABILISTIC = ("btlt", "btlt_posterior_mean", "generative", "trivial_bayes")
 #: :math:`P(\text{target})` at which a Bayesian method counts as confident.
@@ -431,7 +439,7 @@ def _slip_chunk(slip, replications, seed, sizes) -> xr.Dataset:
 
 def _claims(correct_rate, median_settle) -> np.ndarray:
     """``claim_holds[claim, reward_key, slip]`` at the final budget (:data:`CLAIMS`)."""
-    btlt, trivial, mse = (METHODS.index(m) for m in ("btlt", "trivial_bayes", "mse"))
+    btlt, trivial, mse = (TECHNIQUES.index(m) for m in ("btlt", "trivial_bayes", "mse"))
     final = correct_rate[..., -1]  # [reward_key, technique, slip]
     return np.stack(
         [
@@ -526,7 +534,7 @@ def run(
     -------
     xarray.Dataset
         A labelled result over ``reward_key`` (:data:`~btlt_ppl.envs.keys.REWARD_KEYS`),
-        ``technique`` (:data:`METHODS`), ``slip``, ``budget``, ``curve_step``,
+        ``technique`` (:data:`TECHNIQUES`), ``slip``, ``budget``, ``curve_step``,
         ``run``, ``pair_kind``, ``quantile`` and ``pair`` (see the module
         docstring), with checks and ``claim_holds[claim, reward_key, slip]``.
 
@@ -568,18 +576,15 @@ def run(
         k: per_run[k].transpose("reward_key", "technique", "slip", "replication", ...).values
         for k in _METRIC_DIMS
     }
-    is_bayes = np.array([m in PROBABILISTIC for m in METHODS])[:, None, None]
+    is_bayes = np.array([m in PROBABILISTIC for m in TECHNIQUES])[:, None, None]
     run_axis = 3
 
     correct_rate = loc["correct_at"].mean(axis=run_axis)
     confident_rate = np.where(is_bayes, loc["confident_at"].mean(axis=run_axis), np.nan)
-    # A run that never settles counts as +inf: the median is inf when more than
-    # half the runs have not settled within num_steps.
-    median_settle = np.median(np.nan_to_num(loc["steps_to_settle"], nan=np.inf), axis=run_axis)
+    num_steps = sizes["num_steps"]
+    median_settle = censored_median(loc["steps_to_settle"], num_steps, axis=run_axis)
     median_confident = np.where(
-        is_bayes[..., 0],
-        np.median(np.nan_to_num(loc["steps_to_confident"], nan=np.inf), axis=run_axis),
-        np.nan,
+        is_bayes[..., 0], censored_median(loc["steps_to_confident"], num_steps, axis=run_axis), np.nan
     )
     ks, kp = ("reward_key", "slip"), ("reward_key", "slip", "pair_kind")
     ms, msr = ("reward_key", "technique", "slip"), ("reward_key", "technique", "slip", "run")
@@ -601,7 +606,7 @@ def run(
             ms + ("curve_step",),
             np.where(is_bayes, loc["confident_curve"].mean(axis=run_axis), np.nan),
         ),
-        "settled_fraction": (ms, np.isfinite(loc["steps_to_settle"]).mean(axis=run_axis)),
+        "settled_fraction": (ms, (loc["steps_to_settle"] <= num_steps).mean(axis=run_axis)),
         "median_steps_to_settle": (ms, median_settle),
         "median_steps_to_confident": (ms, median_confident),
         "mean_swings": (ms, loc["num_swings"].mean(axis=run_axis)),
@@ -613,7 +618,7 @@ def run(
     }
     coords = {
         "reward_key": list(REWARD_KEYS),
-        "technique": list(METHODS),
+        "technique": list(TECHNIQUES),
         "slip": slips,
         "budget": sizes["budgets"],
         "curve_step": curve_steps(sizes["num_steps"], sizes["num_curve_points"]),
@@ -789,7 +794,7 @@ def plot(result: xr.Dataset) -> dict[str, Figure]:
 
 def _rates(final, reward_key, slip) -> str:
     one = final.sel(reward_key=reward_key, slip=slip)
-    return ", ".join(f"{float(one.sel(technique=m)):.0%} ({m})" for m in METHODS)
+    return ", ".join(f"{float(one.sel(technique=m)):.0%} ({m})" for m in TECHNIQUES)
 
 
 def describe(result: xr.Dataset) -> str:

@@ -22,8 +22,8 @@ the posterior mean too). The suite sweeps :data:`CONFIDENCES` :math:`\times`
   leave-one-out over the 14 tasks): the *detection rate*
   (``detection_rate``, ``detection_ever``) and the *detection delay*: the
   step of the first flag (``first_detection``, NaN if never) and the first step
-  from which the run stays flagged to its end (``settled_detection``, NaN if it
-  is not flagged at the end). ``median_detection_delay`` is the median of
+  from which the run stays flagged to its end (``settled_detection``,
+  ``num_steps + 1`` if it is not flagged at the end). ``median_detection_delay`` is the median of
   ``first_detection`` with never-flagged runs counted as :math:`+\infty` (so it
   is inf when more than half the runs are never flagged).
 

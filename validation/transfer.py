@@ -49,7 +49,7 @@ from tqdm.auto import tqdm
 
 from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE
 from btlt_ppl.envs.exact import reward_moments
-from btlt_ppl.inference.normal_gamma import NormalGamma, expected_variance
+from btlt_ppl.inference.normal_gamma import NormalGamma, variance_mean
 from btlt_ppl.inference.similarity import task_distance
 from btlt_ppl.learning.transfer import localize_and_transfer, q_learning_from
 
@@ -152,7 +152,7 @@ def _oracle_distances(library, targets):
     evidence rate divides by it.
     """
     post = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
-    floor = jnp.min(expected_variance(post), axis=0)
+    floor = jnp.min(variance_mean(post), axis=0)
     concentration = float(library.samples_per_pair)
 
     def one(params):

@@ -24,13 +24,13 @@ from btlt_ppl.inference.likelihoods import (
     novel_log_likelihood,
     trivial_bayes_log_likelihood,
 )
-from btlt_ppl.inference.localizer import METHODS, Localizer, LocalizerState
+from btlt_ppl.inference.localizer import METHODS, POSTERIOR_METHODS, Localizer, LocalizerState
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     RewardStats,
     add_reward,
     empty_stats,
-    expected_variance,
+    variance_mean,
     log_gamma_half_ratio,
     log_marginal_likelihood,
     log_predictive_density,
@@ -64,6 +64,7 @@ from btlt_ppl.inference.task_posterior import log_task_posterior, novelty_poster
 __all__ = [
     "CORRECTIONS",
     "METHODS",
+    "POSTERIOR_METHODS",
     "STATISTICS",
     "LibraryTables",
     "Localizer",
@@ -77,7 +78,7 @@ __all__ = [
     "distance_matrix",
     "empty_stats",
     "evidence_rate",
-    "expected_variance",
+    "variance_mean",
     "generative_log_likelihood",
     "informativeness",
     "log_gamma_half_ratio",

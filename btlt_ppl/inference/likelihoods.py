@@ -48,7 +48,7 @@ from btlt_ppl.inference.checks import check_choice, check_count, concrete
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     RewardStats,
-    expected_variance,
+    variance_mean,
     log_gamma_half_ratio,
     log_marginal_likelihood,
     log_predictive_density,
@@ -190,7 +190,7 @@ class LibraryTables(NamedTuple):
 
 def library_tables(library: NormalGamma) -> LibraryTables:
     theta, tau, alpha, beta = jnp.broadcast_arrays(*library)
-    var_reward = expected_variance(library)
+    var_reward = variance_mean(library)
     return LibraryTables(
         theta=theta,
         tau=tau,

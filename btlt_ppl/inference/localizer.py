@@ -52,10 +52,13 @@ from btlt_ppl.inference.task_posterior import (
     with_novel_prior,
 )
 
-__all__ = ["METHODS", "Localizer", "LocalizerState"]
+__all__ = ["METHODS", "POSTERIOR_METHODS", "Localizer", "LocalizerState"]
 
-#: Methods that give task probabilities (MSE gives only an argmin).
-METHODS = ("btlt", "trivial_bayes", "generative")
+#: Methods that give task probabilities.
+POSTERIOR_METHODS = ("btlt", "trivial_bayes", "generative")
+#: Every method that ranks the library tasks: the posterior methods and the
+#: paper's MSE distance (which gives only an argmin).
+METHODS = POSTERIOR_METHODS + ("mse",)
 
 
 class LocalizerState(NamedTuple):
@@ -396,8 +399,8 @@ class Localizer:
         )
 
     def _log_likelihood(self, state: LocalizerState, method: str):
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+        if method not in POSTERIOR_METHODS:
+            raise ValueError(f"method must be one of {POSTERIOR_METHODS}; got {method!r}")
         return {
             "btlt": state.log_lik_btlt,
             "trivial_bayes": state.log_lik_trivial,
@@ -409,11 +412,11 @@ class Localizer:
         return task_posterior(self._log_likelihood(state, method), self.log_prior)
 
     def best_task(self, state: LocalizerState, method: str = "btlt"):
-        r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""
+        r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`POSTERIOR_METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""
         if method == "mse":
             return jnp.argmin(state.sq_dist_mse)
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS + ('mse',)}; got {method!r}")
+        if method not in POSTERIOR_METHODS:
+            raise ValueError(f"method must be one of {METHODS}; got {method!r}")
         return jnp.argmax(self._log_likelihood(state, method) + self.log_prior)
 
     def is_novel(self, state: LocalizerState):

@@ -43,7 +43,7 @@ __all__ = [
     "RewardStats",
     "add_reward",
     "empty_stats",
-    "expected_variance",
+    "variance_mean",
     "log_gamma_half_ratio",
     "log_marginal_likelihood",
     "log_predictive_density",
@@ -328,8 +328,8 @@ def mean_variance(ng: NormalGamma):
     return jnp.where(alpha > 1, beta / (tau * jnp.where(alpha > 1, alpha - 1, 1)), jnp.inf)
 
 
-def expected_variance(ng: NormalGamma):
-    r"""Expected reward variance, :math:`E[S^2] = E[1/\lambda] = \beta / (\alpha - 1)`.
+def variance_mean(ng: NormalGamma):
+    r"""Posterior mean of the reward variance, :math:`E[\sigma^2] = E[1/\lambda] = \beta / (\alpha - 1)`.
 
     Infinite where :math:`\alpha \le 1`.
     """
@@ -473,3 +473,15 @@ def sample_reward_stats(key, ng: NormalGamma, count):
     chi2 = jax.random.chisquare(key_m2, jnp.maximum(n - 1, 1), shape, dtype)
     m2 = jnp.where(n >= 2, chi2 / precision, 0.0)
     return mean, precision, RewardStats(n, jnp.where(n > 0, rbar, 0.0), m2)
+
+
+def __getattr__(name):
+    # Renamed to follow the quantity_moment pattern of mean_variance and precision_mean.
+    if name == "expected_variance":
+        import warnings
+
+        warnings.warn(
+            "expected_variance is deprecated; use variance_mean (the same function)", DeprecationWarning, stacklevel=2
+        )
+        return variance_mean
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

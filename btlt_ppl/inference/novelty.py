@@ -35,7 +35,7 @@ from btlt_ppl.inference.likelihoods import (
     check_stats,
     library_tables,
 )
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance, posterior
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance, posterior
 
 __all__ = [
     "CORRECTIONS",
@@ -96,7 +96,7 @@ def null_contrast(tables: LibraryTables, stats: RewardStats, target: NormalGamma
         inv_n = 1 / jnp.maximum(stats.count, 1)
         return Contrast(
             diff=stats.mean - tables.theta,
-            variance=expected_variance(target) * inv_n + tables.var_mean,
+            variance=variance_mean(target) * inv_n + tables.var_mean,
             nu=2 * target.alpha,
             scale2=target.beta / target.alpha * inv_n + tables.var_mean,
         )

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from btlt_ppl.inference.checks import check_nonnegative, check_positive, concrete
 from btlt_ppl.inference.likelihoods import check_library
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance
 
 __all__ = [
     "across_library_prior",
@@ -154,7 +154,7 @@ def across_library_prior(
     if alpha_lib is not None and (alpha_lib <= 1).any():
         raise ValueError("library alpha must be > 1 everywhere, where E[S^2] is defined")
     theta0 = jnp.mean(library.theta, axis=axis)
-    variance = jnp.mean(expected_variance(library), axis=axis)
+    variance = jnp.mean(variance_mean(library), axis=axis)
     if isinstance(tau, str):
         if tau != "moment":
             raise ValueError(f"tau must be 'moment' or a positive number; got {tau!r}")
@@ -221,7 +221,7 @@ def novel_task_prior(library: NormalGamma, tau="moment") -> NormalGamma:
         :math:`\tau_0` of :func:`across_library_prior`.
     """
     check_library(library, need_variance=True)
-    variance = expected_variance(library)
+    variance = variance_mean(library)
     mean = jnp.mean(variance, axis=0)
     spread = jnp.var(variance, axis=0)
     ceiling = jnp.min(jnp.broadcast_to(library.alpha, variance.shape), axis=0)

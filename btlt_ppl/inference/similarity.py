@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btlt_ppl.inference.checks import check_nonnegative, concrete
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, expected_variance, mean_variance, posterior
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance, posterior
 
 __all__ = ["distance_matrix", "evidence_rate", "informativeness", "target_distances", "task_distance"]
 
@@ -40,7 +40,7 @@ def evidence_rate(library_i: NormalGamma, library_j: NormalGamma):
     Both arguments have every :math:`\alpha > 1`; the result has their broadcast shape.
     """
     delta2 = (library_i.theta - library_j.theta) ** 2
-    return delta2 / 4 * (1 / expected_variance(library_i) + 1 / expected_variance(library_j))
+    return delta2 / 4 * (1 / variance_mean(library_i) + 1 / variance_mean(library_j))
 
 
 def informativeness(post: NormalGamma, prior: NormalGamma):

@@ -33,6 +33,7 @@ from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
 from btlt_ppl.envs.keys import check_reward_key, key_index
 from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
+from btlt_ppl.inference.localizer import METHODS
 from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.priors import across_library_prior
 
@@ -42,11 +43,11 @@ __all__ = [
     "localization_scan",
     "make_localizer",
     "replay",
+    "replay_state",
     "run_localization",
 ]
 
 POLICIES = ("random", "task_switching")
-METHODS = ("btlt", "trivial_bayes", "generative", "mse")
 
 
 class StepRecord(NamedTuple):
@@ -188,6 +189,15 @@ def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
 
     _, records = jax.lax.scan(body, localizer.init(), (pairs, rewards))
     return records
+
+
+def replay_state(localizer: Localizer, pairs, rewards) -> LocalizerState:
+    """The localizer's state after the recorded keys ``pairs`` and ``rewards`` ``[steps]``: :func:`replay` without its records."""
+
+    def body(state, xs):
+        return localizer.update(state, *xs), None
+
+    return jax.lax.scan(body, localizer.init(), (pairs, rewards))[0]
 
 
 def _target_params(library: TaskLibrary, world: GridWorld, target):

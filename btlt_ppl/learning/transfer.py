@@ -40,7 +40,7 @@ from btlt_ppl.envs.keys import key_index
 from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.learning.rollout import localization_scan, make_localizer
+from btlt_ppl.learning.rollout import localization_scan, make_localizer, replay_state
 from btlt_ppl.inference.similarity import target_distances
 
 __all__ = [
@@ -48,7 +48,6 @@ __all__ = [
     "TransferChoice",
     "TransferRun",
     "choose_source",
-    "localize",
     "localize_and_transfer",
     "q_learning_from",
 ]
@@ -130,15 +129,6 @@ def choose_source(localizer: Localizer, state: LocalizerState, library: NormalGa
     )
 
 
-def localize(localizer: Localizer, keys, rewards) -> LocalizerState:
-    """The localizer's state after the recorded ``keys`` (flat reward keys) and ``rewards`` ``[steps]``."""
-
-    def body(state, xs):
-        return localizer.update(state, *xs), None
-
-    return jax.lax.scan(body, localizer.init(), (keys, rewards))[0]
-
-
 def q_learning_from(key, world: GridWorld, params: EnvParams, q_init, num_steps: int, **kwargs) -> QLearningResult:
     """:func:`~btlt_ppl.learning.agents.q_learning` of one seed per row of ``q_init`` ``[k, S, A]``, vmapped.
 
@@ -186,7 +176,7 @@ def _localize_and_transfer(
     def one(key):
         key_localize, key_learn = jax.random.split(key)
         rec = localization_scan(key_localize, world, params, localizer, q_values, num_localize_steps, "random")
-        state = localize(localizer, key_index(world, reward_key, rec.pair, rec.outcome), rec.reward)
+        state = replay_state(localizer, key_index(world, reward_key, rec.pair, rec.outcome), rec.reward)
         choice = choose_source(localizer, state, library)
         learned = q_learning(
             key_learn, world, params, num_learn_steps, 1, epsilon, learning_rate, gamma, q_values[choice.source]
@@ -270,3 +260,17 @@ def localize_and_transfer(
         float(learning_rate),
         float(gamma),
     )
+
+
+def __getattr__(name):
+    # ``localize`` was :func:`~btlt_ppl.learning.rollout.replay_state` under another name.
+    if name == "localize":
+        import warnings
+
+        warnings.warn(
+            "btlt_ppl.learning.transfer.localize is deprecated; use btlt_ppl.learning.rollout.replay_state",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return replay_state
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

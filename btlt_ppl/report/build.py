@@ -25,8 +25,6 @@ keyings side by side.
 
 from __future__ import annotations
 
-import importlib
-import inspect
 import json
 import os
 import platform
@@ -37,23 +35,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from btlt_ppl.report.html import render_page
+from btlt_ppl.validation.registry import PROFILES, SUITES, SuiteEntry, entry, load
+from btlt_ppl.validation.results import versions as result_versions
 
 __all__ = ["PROFILES", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
-
-PROFILES = ("tiny", "quick", "paper")
-
-#: Suite name -> module, in report order.
-SUITES = {
-    "conjugacy": "btlt_ppl.validation.conjugacy",
-    "sbc": "btlt_ppl.validation.sbc",
-    "slip": "btlt_ppl.validation.slip",
-    "thresholds": "btlt_ppl.validation.thresholds",
-    "calibration": "btlt_ppl.validation.calibration",
-    "similarity": "btlt_ppl.validation.similarity",
-    "novelty": "btlt_ppl.validation.novelty",
-    "transfer": "btlt_ppl.validation.transfer",
-}
-
 
 class ReportError(ValueError):
     """A report that cannot be written as asked (bad profile, folder exists, unwritable)."""
@@ -101,21 +86,12 @@ def _check_destination(out: Path, force: bool) -> None:
         raise ReportError(f"cannot write into {parent}")
 
 
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": platform.python_version()}
-    for name in ("btlt-ppl", "jax", "numpyro", "arviz", "xarray", "numpy", "scipy", "gymnasium"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+#: The packages whose versions the report's summary records.
+REPORT_PACKAGES = ("btlt-ppl", "jax", "numpyro", "arviz", "xarray", "numpy", "scipy", "gymnasium")
 
 
 def _run_suite(
-    name: str,
-    module_name: str,
+    row: SuiteEntry,
     profile: str,
     seed: int,
     build: Path,
@@ -130,11 +106,10 @@ def _run_suite(
 
     from btlt_ppl.validation.results import format_result, load_result, save_result
 
-    module = importlib.import_module(module_name)
+    module = load(row)
+    name = row.name
     start = time.perf_counter()
-    parameters = inspect.signature(module.run).parameters
-    options = {"runner": runner, "reward_key": reward_key}
-    options = {k: v for k, v in options.items() if k in parameters}
+    options = row.options(reward_key=reward_key, runner=runner)
     result = module.run(profile, seed=seed, progress=progress, **options)
     wall = time.perf_counter() - start
     path = save_result(result, build / f"{name}.nc")
@@ -146,14 +121,13 @@ def _run_suite(
         fig.savefig(png, dpi=110, bbox_inches="tight")
         plt.close(fig)
         figures.append(str(png.relative_to(build)))
-    describe = getattr(module, "describe", None)
     return SuiteOutcome(
         name=name,
-        title=getattr(module, "TITLE", name),
+        title=module.TITLE,
         checks=_checks(result),
         wall_seconds=wall,
         figures=figures,
-        description=describe(saved) if describe else "",
+        description=module.describe(saved),
         table=format_result(saved),
     )
 
@@ -215,10 +189,11 @@ def build_report(
     """
     if profile not in PROFILES:
         raise ReportError(f"profile must be one of {PROFILES}; got {profile!r}")
-    names = list(SUITES) if suites is None else list(suites)
-    unknown = [n for n in names if n not in SUITES]
+    known = [row.name for row in SUITES]
+    names = known if suites is None else list(suites)
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
+        raise ReportError(f"unknown suite(s) {unknown}; choose from {known}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
     from btlt_ppl.validation.sweeps import SweepRunner, dask_client
@@ -249,9 +224,7 @@ def build_report(
                 if progress:
                     print(f"[btlt report] {name} ...", flush=True)
                 outcomes.append(
-                    _run_suite(
-                        name, SUITES[name], profile, int(seed), build, progress, runner, reward_key
-                    )
+                    _run_suite(entry(name, SUITES), profile, int(seed), build, progress, runner, reward_key)
                 )
                 if progress:
                     o = outcomes[-1]
@@ -260,7 +233,7 @@ def build_report(
                         flush=True,
                     )
         total = time.perf_counter() - start
-        versions = _versions()
+        versions = {"python": platform.python_version(), **result_versions(REPORT_PACKAGES)}
         summary = {
             "profile": profile,
             "seed": int(seed),
