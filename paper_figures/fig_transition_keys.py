@@ -1,4 +1,4 @@
-"""P(true task) against world steps at slip 0.1: pair-keyed against transition-keyed statistics (issue 10).
+"""P(true task) against world steps at slip 0.1: pair-keyed against transition-keyed statistics.
 
 Beyond the paper. The paper models :math:`R(s, a)`, a slip mixture; keying
 the statistics by the observed transition :math:`(s, a, s')` makes every
@@ -77,7 +77,7 @@ def compute(
 
 
 def claims(ds) -> list[Claim]:
-    """Issue 10's claim: transition keys localize at slip 0.1 where pair keys do not."""
+    """The claim: transition keys localize at slip 0.1 where pair keys do not."""
     steps = ds.sizes["step"]
     rows = []
     for method in SHOWN_METHODS:

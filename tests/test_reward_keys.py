@@ -1,4 +1,4 @@
-"""Transition-keyed reward statistics (issue 10): the keys, their normality, their localization."""
+"""Transition-keyed reward statistics: the keys, their normality, their localization."""
 
 import jax
 import jax.numpy as jnp

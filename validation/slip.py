@@ -8,7 +8,7 @@ the central limit theorem), converges. The suite measures both halves on the
 four-corner suite (14 tasks, thoroughly learned libraries from
 :func:`~btlt_ppl.validation.libraries.four_corner_library`), for each slip in
 :data:`SLIPS`, and, side by side along ``reward_key``, under both keyings of
-the statistics (:mod:`btlt_ppl.envs.keys`, issue 10): by the pair :math:`(s, a)`,
+the statistics (:mod:`btlt_ppl.envs.keys`): by the pair :math:`(s, a)`,
 the paper's, and by the observed transition :math:`(s, a, s')`, given which
 every reward is normal or constant:
 

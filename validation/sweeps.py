@@ -1,4 +1,4 @@
-r"""Chunked sweeps, run in-process or as Dask tasks, resumable from disk (issue 9).
+r"""Chunked sweeps, run in-process or as Dask tasks, resumable from disk.
 
 A *sweep* is a grid of settings times :math:`N` replications. It is split into
 chunks of ``chunk_size`` replications of one setting; each chunk is one call of

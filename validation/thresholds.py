@@ -28,7 +28,7 @@ the posterior mean too). The suite sweeps :data:`CONFIDENCES` :math:`\times`
   is inf when more than half the runs are never flagged).
 
 Every figure of merit is given side by side along ``reward_key`` for both
-keyings of the statistics (:mod:`btlt_ppl.envs.keys`, issue 10): by the pair
+keyings of the statistics (:mod:`btlt_ppl.envs.keys`): by the pair
 :math:`(s, a)`, the paper's, and by the observed transition :math:`(s, a, s')`,
 given which every reward is normal or constant; transition-keyed, the novelty
 test compares per-transition means.

@@ -1,4 +1,4 @@
-"""Issue 7's figures: the transfer learning curves and the BTLT-distance dendrograms, at tiny sizes."""
+"""The figures of transfer and similarity: the transfer learning curves and the BTLT-distance dendrograms, at tiny sizes."""
 
 import numpy as np
 import pytest
