@@ -1,13 +1,103 @@
-"""The ``btlt`` command line (Typer)."""
+"""The ``btlt`` command line (Typer).
+
+Exit codes: 0 success; 1 a validation check failed (the results are still
+written); 2 a usage or environment error (bad argument, unwritable or refused
+destination, corrupt or mismatched chunk store), with a one-line message and
+nothing computed where it could be checked first; 3 an internal error (a bug:
+the traceback is printed); 130 interrupted (Ctrl-C).
+"""
 
 from __future__ import annotations
 
+import functools
+import os
+import tempfile
+import traceback
 from pathlib import Path
 
 import jax
 import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+
+#: Exit codes of every command (also in ``--help`` and the README).
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_USAGE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+#: The largest ``--seed``: suites seed ``jax.random.key`` and NumPy with it.
+MAX_SEED = 2**32 - 1
+
+
+class UsageError(ValueError):
+    """A command-line argument or destination that cannot be used; exit 2."""
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+def handle_errors(command):
+    """Run ``command`` under the exit-code contract of this module's docstring.
+
+    A usage or environment error (:class:`UsageError`, the report's
+    ``ReportError``, the chunk store's ``ChunkStoreError``, an ``OSError``) gives
+    one line on stderr and exit 2; ``KeyboardInterrupt`` exit 130; any other
+    exception its traceback and exit 3, so that exit 1 means a failed check only.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        from btlt_ppl.report import ReportError
+        from btlt_ppl.validation.sweeps import ChunkStoreError
+
+        try:
+            return command(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except (UsageError, ReportError, ChunkStoreError) as err:
+            raise _fail(str(err), EXIT_USAGE) from None
+        except OSError as err:
+            where = f" ({err.filename})" if getattr(err, "filename", None) else ""
+            raise _fail(f"{err.strerror or err}{where}", EXIT_USAGE) from None
+        except KeyboardInterrupt:
+            typer.echo("interrupted (finished sweep chunks are kept for --resume)", err=True)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        except Exception:  # noqa: BLE001 (anything else is a bug: exit 3, not 1)
+            traceback.print_exc()
+            raise _fail("internal error (a bug: please report the traceback above)", EXIT_INTERNAL) from None
+
+    return wrapper
+
+
+def check_seed(seed) -> int:
+    """``seed`` as an int, or :class:`UsageError` unless it lies in ``[0, 2**32 - 1]``."""
+    from btlt_ppl.inference.checks import check_count
+
+    try:
+        return check_count("--seed", seed, 0, MAX_SEED)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def check_choice(name: str, value, allowed) -> str:
+    """``value``, or :class:`UsageError` naming the ``allowed`` choices."""
+    if value not in tuple(allowed):
+        raise UsageError(f"{name} must be one of {tuple(allowed)}; got {value!r}")
+    return value
+
+
+def check_out_folder(out: Path) -> Path:
+    """``out`` created if needed and proven writable (a probe file), or :class:`UsageError`; before any computation."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as err:
+        raise UsageError(f"--out {out} cannot be written: {err.strerror or err}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out} is not writable")
+    return out
 
 
 @app.callback()
@@ -29,47 +119,59 @@ def _exit_on_failure(result) -> None:
     failed = failed_checks(result)
     if failed:
         typer.echo(f"FAILED: {', '.join(failed)}", err=True)
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_CHECK_FAILED)
 
 
 @app.command()
+@handle_errors
 def conjugacy(
     seed: int = typer.Option(0, help="Seeds the datasets and the NUTS chains."),
     out: Path | None = typer.Option(None, help="Folder to write conjugacy.nc into."),
     profile: str = typer.Option("quick", help="MCMC sizes: tiny, quick (default) or paper."),
 ) -> None:
-    """Check the closed-form posterior against NUTS; exit 1 when a check fails, 2 on a bad profile."""
+    """Check the closed-form posterior against NUTS.
+
+    Exit 0 on success, 1 when a check fails, 2 on a bad argument or an
+    unwritable --out (checked before computing), 3 on an internal error, 130
+    on Ctrl-C.
+    """
     from btlt_ppl.validation import conjugacy as suite
     from btlt_ppl.validation.results import format_result, save_result
 
-    if profile not in suite.SIZES:
-        typer.echo(f"error: profile must be one of {tuple(suite.SIZES)}; got {profile!r}", err=True)
-        raise typer.Exit(2)
+    check_choice("--profile", profile, suite.SIZES)
+    seed = check_seed(seed)
+    if out is not None:
+        check_out_folder(out)
     result = _conjugacy_result(seed, profile)
     typer.echo(format_result(result))
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
         save_result(result, out / "conjugacy.nc")
     _exit_on_failure(result)
 
 
 @app.command()
+@handle_errors
 def figures(
     out: Path = typer.Option(Path("figures"), help="Folder for the results (.nc), PNGs and CLAIMS.md."),
     profile: str = typer.Option("quick", help="Sizes: quick (minutes) or paper (the committed figures)."),
     seed: int = typer.Option(0, help="Seeds the libraries and every run."),
 ) -> None:
-    """Reproduce the paper's figures 3-6, the extra figures and CLAIMS.md into OUT."""
+    """Reproduce the paper's figures 3-6, the extra figures and CLAIMS.md into OUT.
+
+    Exit 0 on success, 2 on a bad argument or an unwritable OUT (checked
+    before computing), 3 on an internal error, 130 on Ctrl-C.
+    """
     from btlt_ppl.paper_figures.claims import reproduce
 
-    if profile not in ("quick", "paper"):
-        typer.echo(f"--profile must be quick or paper; got {profile!r}", err=True)
-        raise typer.Exit(2)
+    check_choice("--profile", profile, ("quick", "paper"))
+    seed = check_seed(seed)
+    check_out_folder(out)
     seconds = reproduce(profile, seed, out)
     typer.echo(f"figures and CLAIMS.md written to {out} in {sum(seconds.values()):.0f} s")
 
 
 @app.command()
+@handle_errors
 def report(
     profile: str = typer.Option("quick", help="Sizes: quick (default, < 10 min), paper (paper scale), tiny (smoke)."),
     out: Path = typer.Option(Path("report"), help="Report folder to create."),
@@ -91,20 +193,25 @@ def report(
 ) -> None:
     """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
-    Exit 1 when a check fails, 2 when the report cannot be written as asked.
+    Exit 0 when every check passes, 1 when a check fails, 2 when the report
+    cannot be written as asked (checked before computing) or the chunk store
+    is corrupt or of other settings, 3 on an internal error, 130 on Ctrl-C.
     The folder is built beside OUT and renamed into place: an error or Ctrl-C
-    leaves the previous report (or nothing), never a half-written one. Sweep
+    leaves the previous report (or nothing), never a half-written one; if the
+    final rename fails, the finished report is kept at the printed path.
+    --force replaces only a folder that a report wrote (it carries a
+    .btlt_report marker) or an empty one. Sweep
     chunks are kept in .OUT.chunks beside it until the report is complete, so
     --resume recomputes only what an interrupted run had not finished; the
     numbers do not depend on --scheduler, --dask-local or --resume.
     """
-    from btlt_ppl.report import ReportError, build_report, summary_table
+    from btlt_ppl.report import build_report, summary_table
 
     try:
         outcomes = build_report(
             out,
             profile=profile,
-            seed=seed,
+            seed=check_seed(seed),
             force=force,
             suites=suite or None,
             scheduler=scheduler,
@@ -112,15 +219,12 @@ def report(
             resume=resume,
             reward_key=reward_key,
         )
-    except ReportError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
     except KeyboardInterrupt:
         typer.echo("interrupted: no report written (finished sweep chunks are kept for --resume)", err=True)
-        raise typer.Exit(130) from None
+        raise typer.Exit(EXIT_INTERRUPTED) from None
     typer.echo(summary_table(outcomes))
     typer.echo(f"report written to {out / 'index.html'}")
     failed = [o.name for o in outcomes if not o.passed]
     if failed:
         typer.echo(f"FAILED suites: {', '.join(failed)}", err=True)
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_CHECK_FAILED)

@@ -93,6 +93,7 @@ from scipy import stats
 from tqdm import tqdm
 
 from btlt_ppl.envs.keys import check_reward_key, key_index
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
@@ -270,9 +271,7 @@ def _check_sizes(profile: str, overrides: dict) -> dict:
     ):
         raise ValueError(f"budgets must be increasing integers >= 1; got {sizes['budgets']!r}")
     for name in ("num_seeds", "num_resamples"):
-        value = sizes[name]
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        check_count(name, sizes[name])
     if not 0 <= sizes["slip"] < 1:
         raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
     return {**sizes, "budgets": [int(b) for b in budgets]}

@@ -42,6 +42,7 @@ import numpy as np
 import xarray as xr
 from scipy import stats
 
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
@@ -128,12 +129,6 @@ def _ks(samples: dict, ng: NormalGamma) -> tuple[np.ndarray, np.ndarray, int]:
     return np.array([r.statistic for r in results]), np.array([r.pvalue for r in results]), stride
 
 
-def _check_count(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer; got {value!r}")
-    return int(value)
-
-
 def normal_gamma_conjugacy(
     rewards,
     prior: NormalGamma = DEFAULT_PRIOR,
@@ -179,7 +174,7 @@ def normal_gamma_conjugacy(
         finite 1-D array, or an invalid prior.
     """
     sizes = dict(num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains)
-    sizes = {k: _check_count(k, v) for k, v in sizes.items()}
+    sizes = {k: check_count(k, v) for k, v in sizes.items()}
     name = rewards if isinstance(rewards, str) else "custom"
     if isinstance(rewards, str):
         rewards = make_dataset(rewards, seed, num_rewards)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from btlt_ppl.inference.checks import check_count
+
 __all__ = ["DATASETS", "heavy_tailed", "make_dataset", "normal", "slip_mixture"]
 
 
@@ -53,6 +55,5 @@ def make_dataset(name: str, seed: int = 0, num: int = 50) -> np.ndarray:
     """
     if name not in DATASETS:
         raise ValueError(f"name must be one of {sorted(DATASETS)}; got {name!r}")
-    if isinstance(num, bool) or not isinstance(num, (int, np.integer)) or num < 1:
-        raise ValueError(f"num must be a positive integer; got {num!r}")
-    return DATASETS[name](np.random.default_rng(seed), int(num))
+    num = check_count("num", num)
+    return DATASETS[name](np.random.default_rng(seed), num)

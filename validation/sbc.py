@@ -74,6 +74,7 @@ from tqdm import tqdm
 
 from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats, sample_reward_stats
 from btlt_ppl.validation.libraries import four_corner_library
@@ -290,10 +291,7 @@ def _case_tree(key, ranks: np.ndarray, quantities, num_draws: int) -> xr.DataTre
 
 def _check_sizes(profile: str, overrides: dict) -> dict:
     sizes = resolve_sizes(SIZES, profile, overrides)
-    for name, value in sizes.items():
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
-    return {k: int(v) for k, v in sizes.items()}
+    return {name: check_count(name, value) for name, value in sizes.items()}
 
 
 def _root_keys(seed):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import numpy as np
+from btlt_ppl.inference.checks import check_count
 
 __all__ = ["check_count", "resolve_sizes"]
 
@@ -21,10 +21,3 @@ def resolve_sizes(table: dict, profile: str, overrides: dict) -> dict:
     if unknown:
         raise ValueError(f"unknown size overrides {sorted(unknown)}; allowed: {sorted(table[profile])}")
     return {**table[profile], **overrides}
-
-
-def check_count(name: str, value, low: int = 1) -> int:
-    """``value`` as an int, or ``ValueError`` unless it is an integer >= ``low``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
-    return int(value)

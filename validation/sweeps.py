@@ -37,11 +37,18 @@ survives from chunk to chunk: one compilation per worker.
 Fault tolerance and resume. A worker killed in mid-run is restarted by its
 nanny and Dask re-runs its chunks; since a chunk's result is a function of its
 replications alone, the merged result is unchanged. With ``store``, every chunk
-is written to ``store/<sweep>/<index>.nc`` (atomically: a temporary file, then
-a rename) by the driver as soon as it arrives, beside ``plan.json``, the
-sweep's plan; ``resume=True`` reloads every readable chunk of the same plan
-instead of recomputing it, so a crashed or interrupted driver loses at most
-the chunks in flight.
+is written to ``store/<sweep>/<index>.nc`` (atomically: a temporary file,
+fsynced, then a rename) by the driver as soon as it arrives, beside
+``plan.json``, the sweep's plan (written the same way). Each chunk carries its
+identity (plan token, index, first replication, length), its schema (every
+variable's dims and dtype, coordinates included) and a content checksum.
+``resume=True`` reloads a stored chunk only when all of them check out, and
+its schema is that of the sweep's other chunks; any other chunk is recomputed,
+with a :class:`RecomputedChunkWarning` that says why, and leftover temporary
+files are removed. So a crashed or interrupted driver loses at most the
+chunks in flight, and nothing is merged unchecked. A store folder holding
+chunks is refused without ``resume`` (or ``force``, which discards them), and
+an unreadable plan or a plan of other settings raises :class:`ChunkStoreError`.
 
 Dask is an optional dependency (``pip install btlt-ppl[dask]``); only
 :func:`local_cluster` and :func:`dask_client` import it.
@@ -51,8 +58,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
+import warnings
 from collections.abc import Callable, Hashable, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -62,9 +69,14 @@ import jax
 import numpy as np
 import xarray as xr
 
+from btlt_ppl.inference.checks import check_count
+from btlt_ppl.learning.files import atomic_write, content_checksum
+
 __all__ = [
     "WORKER_ENV",
     "Chunk",
+    "ChunkStoreError",
+    "RecomputedChunkWarning",
     "Sweep",
     "SweepRunner",
     "dask_client",
@@ -81,6 +93,16 @@ WORKER_ENV = {
 }
 _ENGINE = "h5netcdf"
 _PLAN = "plan.json"
+_CHUNK_ATTR = "btlt_chunk"
+_CHECKSUM_ATTR = "btlt_chunk_checksum"
+
+
+class ChunkStoreError(ValueError):
+    """A chunk store that cannot be used as asked: an unreadable or different plan, chunks left without resume."""
+
+
+class RecomputedChunkWarning(UserWarning):
+    """A stored chunk failed a check on resume and is recomputed."""
 
 
 class Sweep(NamedTuple):
@@ -138,12 +160,6 @@ class Chunk(NamedTuple):
     num_valid: int
 
 
-def _check_int(name: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
-    return int(value)
-
-
 def _check_sweep(sweep: Sweep) -> None:
     if not isinstance(sweep, Sweep):
         raise TypeError(f"sweep must be a Sweep; got {type(sweep).__name__}")
@@ -157,9 +173,9 @@ def _check_sweep(sweep: Sweep) -> None:
         )
     if not callable(sweep.chunk_fn):
         raise TypeError(f"chunk_fn must be callable; got {type(sweep.chunk_fn).__name__}")
-    _check_int("num_replications", sweep.num_replications, 1)
-    _check_int("chunk_size", sweep.chunk_size, 1)
-    _check_int("seed", sweep.seed, 0)
+    check_count("num_replications", sweep.num_replications, 1)
+    check_count("chunk_size", sweep.chunk_size, 1)
+    check_count("seed", sweep.seed, 0)
     if sweep.settings is not None and len(sweep.settings) == 0:
         raise ValueError("settings must be None or a non-empty sequence")
 
@@ -172,9 +188,9 @@ def plan_chunks(num_replications: int, chunk_size: int, num_settings: int = 1) -
     ValueError
         When a size is not an integer >= 1.
     """
-    n = _check_int("num_replications", num_replications, 1)
-    size = _check_int("chunk_size", chunk_size, 1)
-    num_settings = _check_int("num_settings", num_settings, 1)
+    n = check_count("num_replications", num_replications, 1)
+    size = check_count("chunk_size", chunk_size, 1)
+    num_settings = check_count("num_settings", num_settings, 1)
     starts = range(0, n, size)
     return tuple(
         Chunk(index=s * len(starts) + c, setting=s, start=start, num_valid=min(size, n - start))
@@ -238,50 +254,150 @@ def _chunk_path(folder: Path, chunk: Chunk) -> Path:
     return folder / f"{chunk.index:06d}.nc"
 
 
-def _prepare_store(store, sweep: Sweep, resume: bool) -> Path | None:
-    """The sweep's chunk folder; emptied unless ``resume`` finds the same plan there."""
+def _token(plan: dict) -> str:
+    return hashlib.sha1(json.dumps(plan, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _schema(ds: xr.Dataset) -> dict:
+    """Every variable's (coordinates included) dims and dtype kind and size; the replication length apart."""
+    return {
+        name: {"dims": list(ds[name].dims), "dtype": ds[name].dtype.str if ds[name].dtype.kind not in "OUS" else "str",
+               "shape": [None if d == "replication" else int(n) for d, n in zip(ds[name].dims, ds[name].shape)]}
+        for name in sorted(ds.variables)
+    }
+
+
+def _read_plan(plan_file: Path) -> dict:
+    try:
+        plan = json.loads(plan_file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ChunkStoreError(
+            f"the chunk store's plan {plan_file} is unreadable ({err}); "
+            "rerun with --force (force=True) to discard its chunks and start afresh"
+        ) from None
+    if not isinstance(plan, dict):
+        raise ChunkStoreError(f"the chunk store's plan {plan_file} is not a JSON object; rerun with --force")
+    return plan
+
+
+def _remove_temporaries(folder: Path) -> None:
+    for tmp in folder.glob("*.tmp"):
+        warnings.warn(f"removing {tmp}, a partial write of an interrupted run", RecomputedChunkWarning, stacklevel=3)
+        tmp.unlink(missing_ok=True)
+
+
+def _prepare_store(store, sweep: Sweep, resume: bool, force: bool = False) -> Path | None:
+    """The sweep's chunk folder, checked for ``resume``; a fresh one otherwise.
+
+    Raises
+    ------
+    ChunkStoreError
+        For ``resume`` without a store, an unreadable plan or one of other
+        settings, or (neither ``resume`` nor ``force``) a folder holding chunks.
+    """
     if store is None:
         if resume:
-            raise ValueError("resume=True needs a store folder to resume from")
+            raise ChunkStoreError("resume=True needs a store folder to resume from")
         return None
     folder = Path(store) / sweep.name
     plan = _plan(sweep)
     plan_file = folder / _PLAN
     if resume and plan_file.exists():
-        old = json.loads(plan_file.read_text())
+        old = _read_plan(plan_file)
         if old != plan:
-            changed = sorted(k for k in plan if old.get(k) != plan[k])
-            raise ValueError(
+            changed = sorted(k for k in set(plan) | set(old) if old.get(k) != plan.get(k))
+            raise ChunkStoreError(
                 f"cannot resume sweep {sweep.name!r} from {folder}: its plan differs in {changed}; "
-                "run without resume to start it afresh"
+                "run with the same settings, or with --force (force=True) to start it afresh"
             )
+        _remove_temporaries(folder)
         return folder
+    if folder.exists() and not force:
+        stored = sorted(folder.glob("*.nc"))
+        if stored:
+            raise ChunkStoreError(
+                f"{folder} holds {len(stored)} chunk(s) of an earlier, unfinished run; pass --resume "
+                "(resume=True) to reuse them or --force (force=True) to discard them"
+            )
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
-    plan_file.write_text(json.dumps(plan, indent=1, sort_keys=True))
+    atomic_write(plan_file, lambda tmp: tmp.write_text(json.dumps(plan, indent=1, sort_keys=True)))
     return folder
 
 
-def _load_chunk(path: Path) -> xr.Dataset | None:
-    """A stored chunk, or ``None`` when it is missing or unreadable (then it is recomputed)."""
+def _load_chunk(path: Path, chunk: Chunk, token: str) -> xr.Dataset | None:
+    """A stored chunk that passes every check, or ``None`` (with a warning when one was there) to recompute it."""
     if not path.exists():
         return None
+
+    def reject(why: str) -> None:
+        warnings.warn(f"recomputing chunk {path}: {why}", RecomputedChunkWarning, stacklevel=3)
+        path.unlink(missing_ok=True)
+
     try:
-        return xr.load_dataset(path, engine=_ENGINE)
-    except (OSError, ValueError):
-        return None
+        ds = xr.load_dataset(path, engine=_ENGINE)
+    except Exception as err:  # noqa: BLE001 (h5py/h5netcdf raise many types for a damaged file)
+        return reject(f"unreadable ({type(err).__name__}: {err})")
+    try:
+        meta = json.loads(ds.attrs[_CHUNK_ATTR])
+    except (KeyError, TypeError, json.JSONDecodeError):
+        return reject("it carries no chunk identity")
+    expected = {"token": token, "index": chunk.index, "start": chunk.start, "num_valid": chunk.num_valid}
+    wrong = sorted(k for k in expected if meta.get(k) != expected[k])
+    if wrong:
+        return reject(f"it is not this chunk of this plan ({', '.join(f'{k}={meta.get(k)!r}' for k in wrong)})")
+    if ds.attrs.get(_CHECKSUM_ATTR) != content_checksum(ds, _CHECKSUM_ATTR):
+        return reject("its content fails the checksum")
+    if meta.get("schema") != _schema(ds):
+        return reject("its variables, dims or dtypes differ from the schema it was written with")
+    replication = ds["replication"].values if "replication" in ds.variables else None
+    start = chunk.start
+    if replication is None or not np.array_equal(replication, np.arange(start, start + chunk.num_valid)):
+        return reject(f"its replications are not {start} .. {start + chunk.num_valid - 1}")
+    return _strip(ds)
 
 
-def _save_chunk(ds: xr.Dataset, path: Path) -> xr.Dataset:
-    """Write ``ds`` atomically and return what a resumed run would read back."""
-    tmp = path.with_name(path.name + ".tmp")
-    ds.to_netcdf(tmp, engine=_ENGINE)
-    os.replace(tmp, path)
-    return xr.load_dataset(path, engine=_ENGINE)
+def _strip(ds: xr.Dataset) -> xr.Dataset:
+    """The chunk as ``chunk_fn`` returned it, without the store's attributes."""
+    ds.attrs.pop(_CHUNK_ATTR, None)
+    ds.attrs.pop(_CHECKSUM_ATTR, None)
+    return ds
+
+
+def _save_chunk(ds: xr.Dataset, path: Path, chunk: Chunk, token: str) -> xr.Dataset:
+    """Write ``ds`` atomically with its identity, schema and checksum; return what a resumed run would read back."""
+    ds = ds.copy()
+    ds.attrs[_CHUNK_ATTR] = json.dumps(
+        {"token": token, "index": chunk.index, "start": chunk.start, "num_valid": chunk.num_valid,
+         "schema": _schema(ds)}
+    )
+    ds.attrs[_CHECKSUM_ATTR] = content_checksum(ds, _CHECKSUM_ATTR)
+    atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine=_ENGINE))
+    return _strip(xr.load_dataset(path, engine=_ENGINE))
+
+
+def _check_schemas(sweep: Sweep, chunks: tuple[Chunk, ...], results: dict[int, xr.Dataset]) -> None:
+    """Raise unless every chunk has one schema (the merge would otherwise fill with NaN or change dtypes)."""
+    reference = _schema(results[chunks[0].index])
+    for chunk in chunks:
+        ds = results[chunk.index]
+        if ds.sizes.get("replication") != chunk.num_valid:
+            raise ChunkStoreError(
+                f"chunk {chunk.index} of sweep {sweep.name!r} has {ds.sizes.get('replication')} replications, "
+                f"not {chunk.num_valid}"
+            )
+        schema = _schema(ds)
+        if schema != reference:
+            changed = sorted(k for k in set(schema) | set(reference) if schema.get(k) != reference.get(k))
+            raise ChunkStoreError(
+                f"chunk {chunk.index} of sweep {sweep.name!r} differs from chunk {chunks[0].index} in {changed}: "
+                "chunk_fn returned another schema; rerun with --force (force=True) to recompute every chunk"
+            )
 
 
 def _merge(sweep: Sweep, chunks: tuple[Chunk, ...], results: dict[int, xr.Dataset]) -> xr.Dataset:
+    _check_schemas(sweep, chunks, results)
     per_setting = []
     for s in range(1 if sweep.settings is None else len(sweep.settings)):
         parts = [results[c.index] for c in chunks if c.setting == s]
@@ -294,7 +410,7 @@ def _merge(sweep: Sweep, chunks: tuple[Chunk, ...], results: dict[int, xr.Datase
 
 
 def run_sweep(
-    sweep: Sweep, client=None, store=None, resume: bool = False, progress: bool = False
+    sweep: Sweep, client=None, store=None, resume: bool = False, progress: bool = False, force: bool = False
 ) -> xr.Dataset:
     """Run every chunk of ``sweep`` and merge the results in chunk order.
 
@@ -307,13 +423,16 @@ def run_sweep(
         them in this process, in order.
     store : path, optional
         Chunk store: each chunk is written to ``store/<sweep.name>/<index>.nc``
-        as it arrives. Without ``resume`` the sweep's folder is emptied first.
+        as it arrives, with its identity, schema and checksum.
     resume : bool
-        Reuse the readable chunks of ``store`` written under the same plan
-        (name, chunk function, sizes, seed, settings, config); compute only
-        the others.
+        Reuse the chunks of ``store`` written under the same plan (name,
+        chunk function, sizes, seed, settings, config) that pass every check;
+        compute only the others.
     progress : bool
         Show a progress bar over the chunks.
+    force : bool
+        Without ``resume``, discard the chunks an earlier run left in ``store``
+        (refused otherwise).
 
     Returns
     -------
@@ -325,9 +444,12 @@ def run_sweep(
 
     Raises
     ------
+    ChunkStoreError
+        For ``resume`` without ``store``, an unreadable stored plan, a resume
+        whose plan differs from the stored one, chunks left in ``store``
+        without ``resume`` or ``force``, or chunks of different schemas.
     ValueError
-        For a malformed sweep, ``resume`` without ``store``, a resume whose
-        plan differs from the stored one, or a chunk of the wrong shape.
+        For a malformed sweep or a chunk of the wrong shape.
     TypeError
         When ``sweep`` is not a :class:`Sweep`.
     """
@@ -336,17 +458,18 @@ def run_sweep(
     _check_sweep(sweep)
     num_settings = 1 if sweep.settings is None else len(sweep.settings)
     chunks = plan_chunks(sweep.num_replications, sweep.chunk_size, num_settings)
-    folder = _prepare_store(store, sweep, resume)
+    folder = _prepare_store(store, sweep, resume, force)
+    token = _token(_plan(sweep))
     results = {}
     if folder is not None and resume:
         for chunk in chunks:
-            ds = _load_chunk(_chunk_path(folder, chunk))
+            ds = _load_chunk(_chunk_path(folder, chunk), chunk, token)
             if ds is not None:
                 results[chunk.index] = ds
     todo = [c for c in chunks if c.index not in results]
 
     def finish(chunk, ds):
-        results[chunk.index] = ds if folder is None else _save_chunk(ds, _chunk_path(folder, chunk))
+        results[chunk.index] = ds if folder is None else _save_chunk(ds, _chunk_path(folder, chunk), chunk, token)
         bar.update()
 
     with tqdm(
@@ -364,7 +487,7 @@ def _run_on_client(client, sweep: Sweep, todo: list[Chunk], finish) -> None:
     from distributed import as_completed
 
     x64 = bool(jax.config.jax_enable_x64)
-    token = hashlib.sha1(json.dumps(_plan(sweep), sort_keys=True).encode()).hexdigest()[:12]
+    token = _token(_plan(sweep))
     futures = {
         client.submit(
             _compute_on_worker,
@@ -395,7 +518,7 @@ def local_cluster(n_workers: int, env: dict | None = None, **kwargs):
     import dask
     from distributed import LocalCluster
 
-    _check_int("n_workers", n_workers, 1)
+    check_count("n_workers", n_workers, 1)
     # Forking a process that has imported JAX can deadlock XLA's threads: spawn.
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
         return LocalCluster(
@@ -453,6 +576,7 @@ class SweepRunner(NamedTuple):
     store: Path | None = None
     resume: bool = False
     progress: bool = False
+    force: bool = False
 
     def __call__(self, sweep: Sweep) -> xr.Dataset:
-        return run_sweep(sweep, self.client, self.store, self.resume, self.progress)
+        return run_sweep(sweep, self.client, self.store, self.resume, self.progress, self.force)

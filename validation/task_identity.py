@@ -62,6 +62,7 @@ from numpyro.infer.util import log_density
 from scipy import stats
 
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
 
 __all__ = [
@@ -247,8 +248,7 @@ def task_identity_conjugacy(
         raise ValueError(f"case must be one of {CASES}; got {case!r}")
     sizes = {"num_warmup": num_warmup, "num_samples": num_samples, "num_chains": num_chains}
     for name, value in sizes.items():
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        check_count(name, value)
     data = scenario(seed)
     if case == "enumeration":
         return _enumeration_result(data, seed, log_likelihood_fn)

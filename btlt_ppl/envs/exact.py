@@ -87,7 +87,14 @@ def reward_outcomes(world: GridWorld, params: EnvParams) -> RewardOutcomes:
     world : GridWorld
     params : EnvParams
         Unbatched (``vmap`` over tasks).
+
+    Raises
+    ------
+    TypeError, ValueError
+        When concrete ``params`` are not one task of ``world``
+        (:meth:`~btlt_ppl.envs.grid.GridWorld.check_params`).
     """
+    world.check_params(params, batched=False)
     x, y, heading = world.decode(jnp.arange(world.num_states, dtype=jnp.int32))
     action = jnp.arange(NUM_ACTIONS, dtype=jnp.int32)[None, :, None]
     outcome = jnp.arange(NUM_OUTCOMES, dtype=jnp.int32)[None, None, :]

@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_positive, concrete
+from btlt_ppl.inference.checks import check_count, check_finite, check_positive, concrete
 
 __all__ = [
     "BACKWARD",
@@ -164,12 +164,7 @@ class GridWorld:
 
     def __post_init__(self):
         for name in ("width", "height"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 2:
-                raise ValueError(
-                    f"{name} must be an integer >= 2 (grid at least 2 x 2); got {value!r}"
-                )
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, check_count(name, getattr(self, name), 2))
         goals = self.goals
         if goals is None:
             goals = (
@@ -285,6 +280,48 @@ class GridWorld:
             goal_std=jnp.asarray(fields["goal_std"], dtype),
             goal_active=jnp.asarray(fields["goal_active"], bool),
         )
+
+    def check_params(self, params: EnvParams, *, batched: bool = True) -> EnvParams:
+        """``params`` unchanged, or an error naming the first field that is not a task of this world.
+
+        Every field may carry leading batch axes (when ``batched``); goal
+        fields end in ``[G]``. Tracers are not checked.
+
+        Raises
+        ------
+        TypeError
+            When ``params`` is not :class:`EnvParams` or ``goal_active`` is not boolean.
+        ValueError
+            When ``slip`` is outside [0, 1], a goal mean is not finite, a goal
+            std is not finite and > 0, a goal field does not end in
+            ``[num_goals]``, or (not ``batched``) a field has batch axes.
+        """
+        if not isinstance(params, EnvParams):
+            raise TypeError(f"params must be EnvParams; got {type(params).__name__}")
+        slip = concrete(params.slip)
+        if slip is not None:
+            if slip.dtype.kind not in "iuf":
+                raise TypeError(f"slip must be a real number; got dtype {slip.dtype}")
+            bad = ~(np.isfinite(slip) & (slip >= 0) & (slip <= 1))
+            if bad.any():
+                raise ValueError(f"slip must lie in [0, 1]; got {slip[bad].flat[0]!r}")
+            if not batched and slip.ndim != 0:
+                raise ValueError(f"slip must be a scalar for one task; got shape {slip.shape}")
+        for name in ("goal_mean", "goal_std", "goal_active"):
+            value = getattr(params, name)
+            shape = np.shape(value)
+            if shape[-1:] != (self.num_goals,) or (not batched and len(shape) != 1):
+                raise ValueError(
+                    f"{name} must have shape ({self.num_goals},) (one entry per goal of this "
+                    f"{self.width} x {self.height} world){' after batch axes' if batched else ''}; got {shape}"
+                )
+        active = concrete(params.goal_active)
+        if active is not None and active.dtype != np.bool_:
+            raise TypeError(f"goal_active must be boolean; got dtype {active.dtype}")
+        check_finite("goal_mean", params.goal_mean)
+        if self.num_goals:
+            check_positive("goal_std", params.goal_std)
+        return params
 
     def outcome(self, x, y, heading, action, outcome, params: EnvParams) -> Outcome:
         """Where ``action`` leads from ``(x, y, heading)`` when ``outcome`` (0, 1, 2) happens.

@@ -95,7 +95,9 @@ class GridWorldEnv(gymnasium.Env):
                 f"render_mode must be None, 'ansi' or 'rgb_array'; got {render_mode!r}"
             )
         self.world = GridWorld() if world is None else world
-        self.params = self.world.default_params() if params is None else params
+        if not isinstance(self.world, GridWorld):
+            raise TypeError(f"world must be a GridWorld; got {type(self.world).__name__}")
+        self.params = self.world.default_params() if params is None else self.world.check_params(params, batched=False)
         self.render_mode = render_mode
         self.observation_space = spaces.Discrete(self.world.num_states)
         self.action_space = spaces.Discrete(NUM_ACTIONS)

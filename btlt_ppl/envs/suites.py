@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btlt_ppl.envs.grid import EnvParams, GridWorld
+from btlt_ppl.inference.checks import check_count
 
 __all__ = [
     "DEFAULT_MEAN_RANGE",
@@ -155,8 +156,7 @@ def _draw_goals(key, shape, mean_range, std_range):
 
 
 def _check_num_tasks(num_tasks):
-    if isinstance(num_tasks, bool) or not isinstance(num_tasks, (int, np.integer)) or num_tasks < 1:
-        raise ValueError(f"num_tasks must be a positive integer; got {num_tasks!r}")
+    check_count("num_tasks", num_tasks)
 
 
 def four_corner_suite(

@@ -75,24 +75,107 @@ def check_in_open_interval(name: str, x, low: float, high: float) -> None:
     value = concrete(x)
     if value is None:
         return
-    if not (np.all(np.isfinite(value)) and np.all(value > low) and np.all(value < high)):
+    check_real(name, x)
+    if not (np.isfinite(value) and low < value < high):
         raise ValueError(f"{name} must lie in ({low}, {high}); got {value!r}")
 
 
-def check_count(name: str, value, low: int = 1):
-    """A concrete ``value`` as an ``int``, or ``ValueError`` unless it is an integer >= ``low``.
+def check_count(name: str, value, low: int = 1, high: int | None = None):
+    """A concrete ``value`` as an ``int``, or ``ValueError`` unless it is an integer in ``[low, high]``.
 
     Python and NumPy integers and integer 0-d arrays pass; booleans, floats
-    (even integral ones) and arrays do not. A tracer is returned unchecked.
+    (even integral ones), strings and arrays do not. A tracer is returned
+    unchecked.
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : int
+        The value to check.
+    low : int, optional
+        Smallest allowed value. Default 1.
+    high : int, optional
+        Largest allowed value; default unbounded.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` and the allowed range.
     """
-    if isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
-    array = concrete(value)
-    if array is None:
+    allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
+    message = f"{name} must be an integer {allowed}; got {value!r}"
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(message)
+    if isinstance(value, jax.core.Tracer):
         return value
-    if array.ndim != 0 or not np.issubdtype(array.dtype, np.integer) or array < low:
-        raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
+    if array.ndim != 0 or not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(message)
+    if array < low or (high is not None and array > high):
+        raise ValueError(message)
     return int(array)
+
+
+def check_real(name: str, value) -> float:
+    """A concrete ``value`` as a ``float``, or ``TypeError`` unless it is one real number.
+
+    Strings, booleans, complex numbers and arrays with more than one entry are
+    rejected (a setting is one number). A tracer is returned unchecked.
+
+    Raises
+    ------
+    TypeError
+        Naming ``name`` when ``value`` is not one real number.
+    """
+    if isinstance(value, jax.core.Tracer):
+        return value
+    if isinstance(value, (str, bytes, bool, np.bool_)):
+        raise TypeError(f"{name} must be a real number; got {type(value).__name__} {value!r}")
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a real number; got {type(value).__name__}") from None
+    if array.ndim != 0 or not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise TypeError(
+            f"{name} must be a real number (a scalar); got {array.dtype} array of shape {array.shape}"
+        )
+    return float(array)
+
+
+def check_index(name: str, x, size: int) -> None:
+    """Raise unless every concrete entry of ``x`` is an integer in ``[0, size)``.
+
+    Raises
+    ------
+    TypeError
+        When ``x`` does not hold integers.
+    ValueError
+        Naming ``name``, the range and the first entry outside it.
+    """
+    value = concrete(x)
+    if value is None:
+        return
+    if not np.issubdtype(value.dtype, np.integer):
+        raise TypeError(f"{name} must hold integers in [0, {size}); got dtype {value.dtype}")
+    bad = (value < 0) | (value >= size)
+    if bad.any():
+        raise ValueError(
+            f"{name} must lie in [0, {size}); got {value[bad].flat[0]!r}{_first_bad(bad)}"
+        )
+
+
+def check_weight(name: str, x) -> None:
+    """Raise ``ValueError`` unless every concrete entry of ``x`` is 0 or 1 (a mask)."""
+    value = concrete(x)
+    if value is None:
+        return
+    bad = ~((value == 0) | (value == 1))
+    if bad.any():
+        raise ValueError(f"{name} must be 0 or 1 (a mask); got {value[bad].flat[0]!r}{_first_bad(bad)}")
 
 
 def check_choice(name: str, value, allowed: tuple) -> str:

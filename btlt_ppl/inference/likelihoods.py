@@ -44,7 +44,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_choice, check_count, concrete
+from btlt_ppl.inference.checks import check_choice, check_count, check_finite, check_nonnegative, concrete
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     RewardStats,
@@ -441,11 +441,18 @@ def mse_distance(library: NormalGamma, target: NormalGamma, count, min_samples=1
 
     Raises
     ------
+    TypeError
+        When ``target`` is not a :class:`NormalGamma`.
     ValueError
-        On a shape mismatch or ``min_samples`` not an integer >= 1.
+        On a shape mismatch, a non-finite ``target.theta``, a negative or
+        non-finite ``count``, or ``min_samples`` not an integer >= 1.
     """
     shape = check_library(library, need_variance=False)
+    if not isinstance(target, NormalGamma):
+        raise TypeError(f"target must be the target's NormalGamma posterior; got {type(target).__name__}")
     check_pairs(shape[1:], **{"target.theta": target.theta, "count": count})
+    check_finite("target.theta", target.theta)
+    check_nonnegative("count", count)
     check_count("min_samples", min_samples)
     theta = jnp.broadcast_to(library.theta, shape)
     term = jnp.where(count >= min_samples, (target.theta - theta) ** 2, 0.0)

@@ -18,7 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_count, check_in_open_interval, concrete
+from jax.experimental import checkify
+
+from btlt_ppl.inference.checks import check_count, check_finite, check_in_open_interval, check_index, concrete
 from btlt_ppl.inference.likelihoods import (
     LibraryTables,
     btlt_term,
@@ -348,20 +350,18 @@ class Localizer:
     def update(self, state: LocalizerState, pair, reward) -> LocalizerState:
         r"""Add one reward at flat ``pair``: every sum :math:`\leftarrow` sum :math:`-` old term :math:`+` new term.
 
-        ``O(n_tasks)``; pure and jittable.
+        ``O(n_tasks)``; pure and jittable. Concrete arguments are checked
+        before tracing; inside a caller's own ``jit`` they are tracers and
+        unchecked (an out-of-range ``pair`` is then clamped by JAX's indexing
+        and a NaN ``reward`` propagates): use :meth:`checked_update` there.
 
         Raises
         ------
         ValueError
-            When a concrete ``pair`` is not an integer in ``[0, P)``.
+            When a concrete ``pair`` is not an integer in ``[0, P)`` or a
+            concrete ``reward`` is not one finite number.
         """
-        value = concrete(pair)
-        if value is not None and (
-            value.ndim != 0
-            or not np.issubdtype(value.dtype, np.integer)
-            or not 0 <= value < self.num_pairs
-        ):
-            raise ValueError(f"pair must be an integer in [0, {self.num_pairs}); got {pair!r}")
+        self.check_inputs(pair, reward, scalar=True)
         row = LibraryTables(*(x[pair] for x in self.tables))
         prior = NormalGamma(*(x[pair] for x in self.target_prior))
         novel = NormalGamma(*(x[pair] for x in self.novel_prior))
@@ -379,6 +379,75 @@ class Localizer:
             log_lik_novel=state.log_lik_novel + (new.novel - old.novel),
             num_steps=state.num_steps + 1,
         )
+
+    def check_inputs(self, keys, rewards, *, scalar: bool = False) -> None:
+        """Raise unless concrete ``keys`` are flat keys in ``[0, P)`` and ``rewards`` finite numbers of their shape.
+
+        Parameters
+        ----------
+        keys : int array
+            Flat reward keys (``[steps]``, or a scalar when ``scalar``).
+        rewards : float array
+            One reward per key.
+        scalar : bool
+            Require one key and one reward.
+
+        Raises
+        ------
+        TypeError
+            When ``keys`` do not hold integers.
+        ValueError
+            Naming ``keys`` (or ``pair``) or ``rewards`` (or ``reward``), the
+            allowed range and the first bad entry, or the shapes that differ.
+        """
+        key_name, reward_name = ("pair", "reward") if scalar else ("keys", "rewards")
+        key_value, reward_value = concrete(keys), concrete(rewards)
+        if key_value is not None:
+            if scalar and key_value.ndim != 0:
+                raise ValueError(f"{key_name} must be one integer in [0, {self.num_pairs}); got shape {key_value.shape}")
+            check_index(key_name, key_value, self.num_pairs)
+        if reward_value is not None:
+            if reward_value.dtype.kind not in "iuf":
+                raise TypeError(f"{reward_name} must be real numbers; got dtype {reward_value.dtype}")
+            if scalar and reward_value.ndim != 0:
+                raise ValueError(f"{reward_name} must be one number; got shape {reward_value.shape}")
+            check_finite(reward_name, reward_value)
+        if not scalar and np.shape(keys) != np.shape(rewards):
+            raise ValueError(
+                f"keys and rewards must have one shape; got keys{np.shape(keys)}, rewards{np.shape(rewards)}"
+            )
+
+    def checked_update(self, state: LocalizerState, pair, reward):
+        r""":meth:`update` with its argument checks staged into the computation by ``jax.experimental.checkify``.
+
+        Use it inside your own ``jit``, ``vmap`` or ``scan``, where :meth:`update`
+        cannot see concrete values. It returns ``(error, state)``; call
+        ``error.throw()`` outside the transformation::
+
+            step = jax.jit(localizer.checked_update)
+            error, state = step(state, pair, reward)
+            error.throw()  # ValueError when pair is outside [0, P) or reward not finite
+
+        Returns
+        -------
+        error : jax.experimental.checkify.Error
+            Raises, on ``throw()``, when ``pair`` is outside ``[0, P)`` or
+            ``reward`` is not finite; ``state`` is then not to be used.
+        state : LocalizerState
+            The updated state.
+        """
+        return checkify.checkify(self._checked_update)(state, pair, reward)
+
+    def _checked_update(self, state: LocalizerState, pair, reward):
+        self.check_inputs(pair, reward, scalar=True)
+        pair = jnp.asarray(pair)
+        checkify.check(
+            (pair >= 0) & (pair < self.num_pairs),
+            f"pair must lie in [0, {self.num_pairs}); got {{pair}}",
+            pair=pair,
+        )
+        checkify.check(jnp.isfinite(reward), "reward must be finite; got {reward}", reward=jnp.asarray(reward))
+        return self.update(state, pair, reward)
 
     def recompute(self, state: LocalizerState) -> LocalizerState:
         """Every sum recomputed from ``state.stats`` over all pairs, ``O(n_tasks P)``."""

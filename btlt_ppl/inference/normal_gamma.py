@@ -36,6 +36,7 @@ from btlt_ppl.inference.checks import (
     check_finite,
     check_nonnegative,
     check_positive,
+    check_weight,
 )
 
 __all__ = [
@@ -210,7 +211,20 @@ def add_reward(stats: RewardStats, reward, weight=1) -> RewardStats:
     Returns
     -------
     RewardStats
+
+    Raises
+    ------
+    TypeError
+        When ``stats`` is not a :class:`RewardStats`.
+    ValueError
+        When concrete ``stats`` are invalid (:meth:`RewardStats.validate`),
+        ``reward`` is not finite or ``weight`` is not 0 or 1.
     """
+    if not isinstance(stats, RewardStats):
+        raise TypeError(f"stats must be RewardStats (count, mean, m2); got {type(stats).__name__}")
+    stats.validate()
+    check_finite("reward", reward)
+    check_weight("weight", weight)
     count, mean, m2 = stats
     weight = jnp.asarray(weight, dtype=_float_dtype(mean))
     new_count = count + weight

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import concrete
+from btlt_ppl.inference.checks import check_count, concrete
 
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
@@ -57,11 +57,6 @@ def _check_probability(name, value):
         raise ValueError(f"{name} must lie in [0, 1]; got {value!r}")
 
 
-def _check_count(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer; got {value!r}")
-
-
 def value_iteration(world: GridWorld, params: EnvParams, gamma=0.95, num_iters: int = 600):
     r"""Optimal Q-values on the exact model by value iteration.
 
@@ -92,7 +87,7 @@ def value_iteration(world: GridWorld, params: EnvParams, gamma=0.95, num_iters: 
     array [S, A]
     """
     _check_gamma(gamma)
-    _check_count("num_iters", num_iters)
+    check_count("num_iters", num_iters)
     out = reward_outcomes(world, params)
     immediate = jnp.sum(out.prob * out.reward_mean, axis=-1)
     continuation = gamma * out.prob * (1 - out.done)
@@ -210,8 +205,8 @@ def q_learning(
     -------
     QLearningResult
     """
-    _check_count("num_steps", num_steps)
-    _check_count("num_seeds", num_seeds)
+    check_count("num_steps", num_steps)
+    check_count("num_seeds", num_seeds)
     _check_probability("epsilon", epsilon)
     _check_probability("learning_rate", learning_rate)
     _check_gamma(gamma)
@@ -228,8 +223,8 @@ def evaluate_policy(
     directly comparable step for step. Returns the (unchanged) ``q`` per seed
     and the rewards.
     """
-    _check_count("num_steps", num_steps)
-    _check_count("num_seeds", num_seeds)
+    check_count("num_steps", num_steps)
+    check_count("num_seeds", num_seeds)
     _check_probability("epsilon", epsilon)
     q0 = _q_init(world, params, q)
     return _run(key, world, params, q0, num_steps, num_seeds, epsilon, 0.0, 0.0)

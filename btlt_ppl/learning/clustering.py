@@ -10,6 +10,8 @@ import numpy as np
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
+from btlt_ppl.inference.checks import check_count
+
 __all__ = ["LINKAGES", "cluster_tasks"]
 
 LINKAGES = ("average", "complete", "single", "weighted")
@@ -40,8 +42,7 @@ def cluster_tasks(distances, num_clusters: int, method: str = "average"):
     if method not in LINKAGES:
         raise ValueError(f"method must be one of {LINKAGES}; got {method!r}")
     n = d.shape[0]
-    if isinstance(num_clusters, bool) or not isinstance(num_clusters, (int, np.integer)) or not 1 <= num_clusters <= n:
-        raise ValueError(f"num_clusters must be an integer in [1, {n}]; got {num_clusters!r}")
+    check_count("num_clusters", num_clusters, 1, n)
     np.fill_diagonal(d, 0.0)
     tree = linkage(squareform(d, checks=False), method=method)
     return fcluster(tree, num_clusters, criterion="maxclust"), tree

@@ -7,7 +7,7 @@ world's states, actions and transition probabilities (the MGMDP property); they
 differ only in their reward parameters.
 
 File format (netCDF4 through h5netcdf, ``format = "btlt_ppl.TaskLibrary"``,
-``format_version = 1``):
+``format_version = 2``):
 
 ========================  =======================  ==================================
 variable                  dims                     meaning
@@ -25,16 +25,17 @@ Attributes hold the grid (``width``, ``height``, ``goals`` and ``absorbing`` as
 JSON), the task ``names`` (JSON), ``samples_per_pair`` and ``reward_key``
 (:mod:`btlt_ppl.envs.keys`: ``"pair"``, or ``"transition"``, whose posteriors gain
 the ``outcome`` dimension of the canonical outcome :math:`k^*`; a file without
-the attribute is pair-keyed). Writes are atomic (a temporary file in the same
-folder, then :func:`os.replace`).
+the attribute is pair-keyed) and ``checksum``, the SHA-256 of everything else
+(:func:`content_checksum`), verified on load. Writes are atomic (a temporary
+file in the same folder, fsynced, given the umask's mode, then
+:func:`os.replace`).
 """
 
 from __future__ import annotations
 
 import json
+import warnings
 from functools import partial
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,7 +44,8 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.inference.checks import check_positive
+from btlt_ppl.inference.checks import check_count, check_finite, check_positive
+from btlt_ppl.learning.files import atomic_write, content_checksum
 from btlt_ppl.learning.agents import value_iteration
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_OUTCOMES, EnvParams, EnvState, GridWorld
@@ -55,6 +57,7 @@ from btlt_ppl.inference.priors import subjective_prior, task_frequency_log_prior
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "READABLE_VERSIONS",
     "TaskLibrary",
     "build_library",
     "merge_outcomes",
@@ -64,7 +67,10 @@ __all__ = [
 ]
 
 FORMAT = "btlt_ppl.TaskLibrary"
-FORMAT_VERSION = 1
+#: Version 2 adds the ``checksum`` attribute (:func:`content_checksum`); version 1
+#: files, which have none, are still read, with a warning.
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 #: The subjective prior of every library pair before its samples: one
 #: pseudo-reward at 0 for the mean and a weak gamma on the precision whose
@@ -114,10 +120,20 @@ class TaskLibrary:
     reward_key: str = "pair"
 
     def __post_init__(self):
+        if not isinstance(self.world, GridWorld):
+            raise TypeError(f"world must be a GridWorld; got {type(self.world).__name__}")
+        check_reward_key(self.reward_key)
+        n = len(self.names)
+        if n == 0:
+            raise ValueError("a task library needs at least one task; got names=()")
+        if len(set(self.names)) != n:
+            raise ValueError(f"task names must be distinct; got {tuple(self.names)}")
+        object.__setattr__(self, "samples_per_pair", check_count("samples_per_pair", self.samples_per_pair, 0))
         tasks = _as_numpy(self.tasks)
+        if not isinstance(tasks, EnvParams):
+            raise TypeError(f"tasks must be EnvParams; got {type(tasks).__name__}")
         post = NormalGamma(*(np.asarray(x) for x in self.posterior))
         q = np.asarray(self.q_values)
-        n = len(self.names)
         shape = (n, self.world.num_states, self.world.num_actions)
         post_shape = (n, *key_shape(self.world, self.reward_key))
         for name, value in zip(("theta", "tau", "alpha", "beta"), post):
@@ -129,6 +145,7 @@ class TaskLibrary:
         post.validate()
         if q.shape != shape:
             raise ValueError(f"q_values must have shape {shape}; got {q.shape}")
+        check_finite("q_values", q)
         slip = np.asarray(tasks.slip)
         if slip.shape != (n,):
             raise ValueError(f"tasks.slip must have shape ({n},), one per task; got {slip.shape}")
@@ -143,8 +160,9 @@ class TaskLibrary:
                     f"tasks.{name} must have shape (n_tasks, num_goals) = {(n, self.world.num_goals)}; "
                     f"got {value.shape}"
                 )
+        self.world.check_params(tasks)
         counts = np.zeros(n) if self.counts is None else np.asarray(self.counts, dtype=float)
-        if counts.shape != (n,) or (counts < 0).any():
+        if counts.shape != (n,) or not np.all(np.isfinite(counts) & (counts >= 0)):
             raise ValueError(f"counts must be {n} non-negative numbers; got {counts!r}")
         object.__setattr__(self, "tasks", tasks)
         object.__setattr__(self, "posterior", post)
@@ -169,8 +187,25 @@ class TaskLibrary:
         return task_frequency_log_prior(self.counts, concentration)
 
     def subset(self, indices) -> TaskLibrary:
-        """The library restricted to ``indices`` (e.g. leave one task out)."""
-        idx = np.asarray(indices, dtype=int)
+        """The library restricted to ``indices`` (e.g. leave one task out).
+
+        Raises
+        ------
+        TypeError
+            When ``indices`` are not integers.
+        ValueError
+            When ``indices`` are empty, not 1-D, outside ``[-n, n)`` or repeated.
+        """
+        idx = np.asarray(indices)
+        if idx.ndim != 1 or idx.size == 0:
+            raise ValueError(f"indices must be a non-empty 1-D sequence of task indices; got {indices!r}")
+        if not np.issubdtype(idx.dtype, np.integer):
+            raise TypeError(f"indices must be integers; got dtype {idx.dtype}")
+        if ((idx < -self.num_tasks) | (idx >= self.num_tasks)).any():
+            raise ValueError(f"indices must lie in [-{self.num_tasks}, {self.num_tasks}); got {indices!r}")
+        idx = idx % self.num_tasks
+        if len(set(idx.tolist())) != idx.size:
+            raise ValueError(f"indices must be distinct tasks; got {indices!r}")
         pick = lambda x: np.asarray(x)[idx]
         return TaskLibrary(
             world=self.world,
@@ -212,18 +247,14 @@ class TaskLibrary:
         return xr.Dataset(data, coords={"task": np.arange(self.num_tasks)}, attrs=attrs)
 
     def save(self, path) -> Path:
-        """Write the library atomically to ``path`` (netCDF); return the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            self.to_dataset().to_netcdf(tmp, engine="h5netcdf")
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        """Write the library atomically to ``path`` (netCDF) with its :func:`content_checksum`; return the path.
+
+        The file gets the umask's mode and is fsynced before it is renamed
+        into place (:func:`~btlt_ppl.learning.files.atomic_write`).
+        """
+        ds = self.to_dataset()
+        ds.attrs["checksum"] = content_checksum(ds)
+        return atomic_write(path, lambda tmp: ds.to_netcdf(tmp, engine="h5netcdf"))
 
     @classmethod
     def load(cls, path) -> TaskLibrary:
@@ -235,7 +266,9 @@ class TaskLibrary:
             When ``path`` does not exist.
         ValueError
             When the file is truncated, corrupt, of another format or version,
-            or its contents are inconsistent.
+            fails its checksum, or its contents are inconsistent or out of
+            range (a slip outside [0, 1], a goal std <= 0, a non-finite
+            Q-value: every check of the constructor).
         """
         path = Path(path)
         if not path.exists():
@@ -249,11 +282,23 @@ class TaskLibrary:
             raise ValueError(
                 f"{path} is not a btlt_ppl task library (format={ds.attrs.get('format')!r})"
             )
-        version = int(ds.attrs.get("format_version", -1))
-        if version != FORMAT_VERSION:
+        try:
+            version = int(ds.attrs.get("format_version", -1))
+        except (TypeError, ValueError):
+            version = -1
+        if version not in READABLE_VERSIONS:
             raise ValueError(
-                f"{path} has task-library format_version {version}; this btlt_ppl reads version {FORMAT_VERSION}"
+                f"{path} has task-library format_version {ds.attrs.get('format_version')!r}; "
+                f"this btlt_ppl reads versions {READABLE_VERSIONS}"
             )
+        stored = ds.attrs.get("checksum")
+        if version >= 2 and stored != content_checksum(ds):
+            raise ValueError(
+                f"{path} fails its content checksum (stored {stored!r}): the file was changed after it was saved"
+            )
+        if version == 1:
+            warnings.warn(f"{path} is a version-1 task library without a checksum; its content is not verified",
+                          UserWarning, stacklevel=2)
         try:
             world = GridWorld(
                 width=int(ds.attrs["width"]),
@@ -278,7 +323,7 @@ class TaskLibrary:
                 samples_per_pair=int(ds.attrs["samples_per_pair"]),
                 reward_key=str(ds.attrs.get("reward_key", "pair")),
             )
-        except (KeyError, TypeError, json.JSONDecodeError) as err:
+        except (KeyError, TypeError, IndexError, json.JSONDecodeError) as err:
             raise ValueError(
                 f"{path} is a damaged btlt_ppl task library: missing or bad {err}"
             ) from err
@@ -453,8 +498,7 @@ def build_library(
         tasks = tasks.params
     if not isinstance(world, GridWorld):
         raise TypeError(f"world must be a GridWorld; got {type(world).__name__}")
-    if int(samples_per_pair) != samples_per_pair or samples_per_pair < 2:
-        raise ValueError(f"samples_per_pair must be an integer >= 2; got {samples_per_pair!r}")
+    check_count("samples_per_pair", samples_per_pair, 2)
     check_positive("gamma", gamma)
     check_reward_key(reward_key)
     slip = np.asarray(tasks.slip)

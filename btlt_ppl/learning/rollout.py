@@ -27,10 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.inference.checks import check_in_open_interval, check_positive
+from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_positive
 from btlt_ppl.learning.agents import greedy_action, random_action
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
 from btlt_ppl.envs.keys import check_reward_key, key_index
+from btlt_ppl.envs.suites import TaskSuite
 from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
 from btlt_ppl.inference.normal_gamma import NormalGamma
@@ -171,14 +172,31 @@ def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, e
     )(keys)
 
 
-@jax.jit
 def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
     """Feed recorded keys ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely.
 
     ``pairs`` are the localizer's flat keys: the recorded pairs for a
     pair-keyed library, :func:`~btlt_ppl.envs.keys.key_index` of the recorded
-    pairs and outcomes for a transition-keyed one.
+    pairs and outcomes for a transition-keyed one. Jitted; concrete arguments
+    are checked before tracing (under a caller's ``vmap`` or ``jit`` they are
+    tracers: check them first with :meth:`Localizer.check_inputs`).
+
+    Raises
+    ------
+    TypeError
+        When ``localizer`` is not a :class:`Localizer` or ``pairs`` are not integers.
+    ValueError
+        When a concrete key lies outside ``[0, P)``, a reward is not finite, or
+        the two shapes differ.
     """
+    if not isinstance(localizer, Localizer):
+        raise TypeError(f"localizer must be a Localizer; got {type(localizer).__name__}")
+    localizer.check_inputs(pairs, rewards)
+    return _replay(localizer, pairs, rewards)
+
+
+@jax.jit
+def _replay(localizer: Localizer, pairs, rewards) -> StepRecord:
 
     def body(state, xs):
         pair, reward = xs
@@ -197,19 +215,24 @@ def _target_params(library: TaskLibrary, world: GridWorld, target):
                 f"target must be a task index in [0, {library.num_tasks}) or EnvParams; got {target}"
             )
         return library.task(int(target)), int(target)
-    if isinstance(target, EnvParams):
-        slip = np.asarray(target.slip)
-        if slip.shape != () or np.asarray(target.goal_mean).shape != (world.num_goals,):
+    if isinstance(target, TaskSuite):
+        if target.world != world:
             raise ValueError(
-                f"target EnvParams must be one task of this world: scalar slip and {world.num_goals} goals; "
-                f"got slip shape {slip.shape}, goal_mean shape {np.asarray(target.goal_mean).shape}"
+                f"target comes from a {target.world.width} x {target.world.height} world with goals "
+                f"{target.world.goals}, not the library's {world.width} x {world.height} world with goals {world.goals}"
             )
+        if target.num_tasks != 1:
+            raise ValueError(f"a TaskSuite target must hold one task; got {target.num_tasks}")
+        target = target.task(0)
+    if isinstance(target, EnvParams):
+        world.check_params(target, batched=False)
+        slip = np.asarray(target.slip)
         if float(slip) != library.slip:
             raise ValueError(
                 f"target slip {float(slip)} differs from the library's {library.slip}: not an MGMDP"
             )
         return jax.tree.map(jnp.asarray, target), -1
-    raise TypeError(f"target must be a task index (int) or EnvParams; got {type(target).__name__}")
+    raise TypeError(f"target must be a task index (int), EnvParams or a one-task TaskSuite; got {type(target).__name__}")
 
 
 def run_localization(
@@ -240,8 +263,11 @@ def run_localization(
         The learned tasks.
     world : GridWorld or None
         The shared world; ``None`` takes ``library.world``.
-    target : int or EnvParams
-        A library index, or a task not in the library (same world and slip).
+    target : int, EnvParams or TaskSuite
+        A library index, or a task not in the library (same world and slip);
+        a one-task :class:`~btlt_ppl.envs.suites.TaskSuite` carries its world,
+        which must be the library's (bare EnvParams are checked against the
+        world's goal count only).
     num_steps, num_seeds : int
         Sizes.
     policy : {"random", "task_switching"}
@@ -286,9 +312,8 @@ def run_localization(
     unknown = set(methods) - set(METHODS)
     if unknown or not methods:
         raise ValueError(f"methods must be a non-empty subset of {METHODS}; got {methods!r}")
-    for name, value in (("num_steps", num_steps), ("num_seeds", num_seeds)):
-        if isinstance(value, bool) or int(value) != value or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    num_steps = check_count("num_steps", num_steps)
+    num_seeds = check_count("num_seeds", num_seeds)
     check_in_open_interval("epsilon", epsilon, -1e-300, 1.0)
     if not isinstance(prior_tau, str):
         check_positive("prior_tau", prior_tau)

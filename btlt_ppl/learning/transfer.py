@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.learning.agents import QLearningResult, q_learning
 from btlt_ppl.envs.grid import EnvParams, GridWorld
 from btlt_ppl.envs.keys import key_index
@@ -131,7 +132,16 @@ def choose_source(localizer: Localizer, state: LocalizerState, library: NormalGa
 
 
 def localize(localizer: Localizer, keys, rewards) -> LocalizerState:
-    """The localizer's state after the recorded ``keys`` (flat reward keys) and ``rewards`` ``[steps]``."""
+    """The localizer's state after the recorded ``keys`` (flat reward keys) and ``rewards`` ``[steps]``.
+
+    Raises
+    ------
+    TypeError, ValueError
+        As :meth:`Localizer.check_inputs`, for concrete ``keys`` and ``rewards``.
+    """
+    if not isinstance(localizer, Localizer):
+        raise TypeError(f"localizer must be a Localizer; got {type(localizer).__name__}")
+    localizer.check_inputs(keys, rewards)
 
     def body(state, xs):
         return localizer.update(state, *xs), None
@@ -245,13 +255,13 @@ def localize_and_transfer(
         ("num_learn_steps", num_learn_steps),
         ("num_seeds", num_seeds),
     ):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        check_count(name, value)
     for name, value in (("epsilon", epsilon), ("learning_rate", learning_rate)):
         if not 0 <= value <= 1:
             raise ValueError(f"{name} must lie in [0, 1]; got {value!r}")
     if not 0 <= gamma < 1:
         raise ValueError(f"gamma must lie in [0, 1); got {gamma!r}")
+    library.world.check_params(params, batched=False)
     if float(np.asarray(params.slip)) != library.slip:
         raise ValueError(f"target slip {float(np.asarray(params.slip))} differs from the library's {library.slip}")
     localizer = make_localizer(library) if localizer is None else localizer

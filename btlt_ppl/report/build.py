@@ -36,9 +36,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.report.html import render_page
 
-__all__ = ["PROFILES", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
+__all__ = ["MAX_SEED", "PROFILES", "REPORT_MARKER", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
 
 PROFILES = ("tiny", "quick", "paper")
 
@@ -53,6 +54,13 @@ SUITES = {
     "novelty": "btlt_ppl.validation.novelty",
     "transfer": "btlt_ppl.validation.transfer",
 }
+
+
+#: The file every report folder carries: ``--force`` replaces only a folder that holds it.
+REPORT_MARKER = ".btlt_report"
+
+#: The largest seed: every suite seeds ``jax.random.key`` and NumPy with it.
+MAX_SEED = 2**32 - 1
 
 
 class ReportError(ValueError):
@@ -88,17 +96,24 @@ def _checks(result) -> dict[str, bool]:
 
 
 def _check_destination(out: Path, force: bool) -> None:
-    if out.exists() and not force:
-        raise ReportError(f"{out} exists; pass --force to replace it")
+    resolved = out.resolve()
+    if resolved == resolved.parent or Path.cwd().resolve().is_relative_to(resolved):
+        raise ReportError(f"--out {out} is the current folder or one above it; name a folder for the report")
     if out.exists() and not out.is_dir():
         raise ReportError(f"{out} exists and is not a folder")
-    parent = out.resolve().parent
+    if out.exists() and not force:
+        raise ReportError(f"{out} exists; pass --force to replace it")
+    if out.exists() and not (out / REPORT_MARKER).is_file() and any(out.iterdir()):
+        raise ReportError(
+            f"{out} holds no report (no {REPORT_MARKER} marker): --force replaces only a folder a report wrote"
+        )
+    parent = resolved.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=parent):
+            pass
     except OSError as err:
-        raise ReportError(f"cannot create {parent}: {err}") from None
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ReportError(f"cannot write into {parent}")
+        raise ReportError(f"cannot write into {parent}: {err.strerror or err}") from None
 
 
 def _versions() -> dict[str, str]:
@@ -183,7 +198,9 @@ def build_report(
     seed : int
         Seeds every suite; the same seed gives identical numbers.
     force : bool
-        Replace an existing ``out``.
+        Replace an existing ``out`` that a previous report wrote (it carries
+        :data:`REPORT_MARKER`) or that is empty; discard the sweep chunks an
+        unfinished run left beside it.
     suites : sequence of str, optional
         A subset of :data:`SUITES` (default all).
     progress : bool
@@ -208,10 +225,17 @@ def build_report(
     Raises
     ------
     ReportError
-        For an unknown profile or suite, an existing ``out`` without
-        ``force``, an unwritable destination, both ``scheduler`` and
+        For an unknown profile or suite, a seed outside ``[0, 2**32 - 1]``, an
+        existing ``out`` without ``force`` (or, with it, one that carries no
+        :data:`REPORT_MARKER` and is not empty), the current folder as
+        ``out``, an unwritable destination, both ``scheduler`` and
         ``dask_local``, Dask missing for them, or an unknown ``reward_key``;
-        nothing is written then.
+        nothing is written then. Also when the finished report cannot be
+        moved to ``out``: it is then kept at the folder the message names.
+    ChunkStoreError
+        From the sweeps' chunk store (:mod:`btlt_ppl.validation.sweeps`): an
+        unreadable or different plan on resume, or chunks left by an earlier
+        run without ``resume`` or ``force``.
     """
     if profile not in PROFILES:
         raise ReportError(f"profile must be one of {PROFILES}; got {profile!r}")
@@ -219,8 +243,10 @@ def build_report(
     unknown = [n for n in names if n not in SUITES]
     if unknown:
         raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
+    try:
+        seed = check_count("seed", seed, 0, MAX_SEED)
+    except ValueError as error:
+        raise ReportError(str(error)) from None
     from btlt_ppl.validation.sweeps import SweepRunner, dask_client
     from btlt_ppl.envs.keys import REWARD_KEYS
 
@@ -229,8 +255,11 @@ def build_report(
 
     if scheduler is not None and dask_local is not None:
         raise ReportError("give --scheduler or --dask-local, not both")
-    if dask_local is not None and (isinstance(dask_local, bool) or int(dask_local) != dask_local or dask_local < 1):
-        raise ReportError(f"dask_local must be an integer >= 1; got {dask_local!r}")
+    if dask_local is not None:
+        try:
+            check_count("dask_local", dask_local)
+        except ValueError as error:
+            raise ReportError(str(error)) from None
     if scheduler is not None or dask_local is not None:
         try:
             import distributed  # noqa: F401
@@ -244,7 +273,7 @@ def build_report(
         start = time.perf_counter()
         outcomes = []
         with dask_client(scheduler, dask_local) as client:
-            runner = SweepRunner(client=client, store=store, resume=resume, progress=progress)
+            runner = SweepRunner(client=client, store=store, resume=resume, progress=progress, force=force)
             for name in names:
                 if progress:
                     print(f"[btlt report] {name} ...", flush=True)
@@ -281,25 +310,51 @@ def build_report(
         }
         (build / "summary.json").write_text(json.dumps(summary, indent=2))
         (build / "index.html").write_text(render_page(outcomes, profile, int(seed), versions, build, total, reward_key))
-        build.chmod(0o755)
-        _replace_dir(build, out)
+        (build / REPORT_MARKER).write_text(json.dumps({"profile": profile, "seed": int(seed)}) + "\n")
+        build.chmod(0o777 & ~_umask())
     except BaseException:
         shutil.rmtree(build, ignore_errors=True)
         raise
+    try:
+        _replace_dir(build, out)
+    except OSError as err:
+        raise ReportError(
+            f"the report is complete but could not be moved to {out} ({err.strerror or err}); "
+            f"it is kept at {build}"
+        ) from None
     # Complete: every chunk is merged into its suite's netCDF result.
     shutil.rmtree(store, ignore_errors=True)
     return outcomes
 
 
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
 def _replace_dir(build: Path, out: Path) -> None:
-    """Move ``build`` to ``out``; an existing ``out`` is swapped out first and removed after."""
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.resolve().parent))
+    """Move ``build`` to ``out``; an existing ``out`` is swapped out first and removed after.
+
+    When a rename fails the previous ``out`` is put back, no ``.<out>.old.*``
+    folder is left and ``build`` stays where it is; the ``OSError`` is re-raised.
+    """
+    if not out.exists():
+        os.replace(build, out)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.resolve().parent))
+    try:
         os.replace(out, old / out.name)
+    except OSError:
+        old.rmdir()
+        raise
+    try:
         os.replace(build, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(build, out)
+    except OSError:
+        os.replace(old / out.name, out)
+        old.rmdir()
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def summary_table(outcomes: list[SuiteOutcome]) -> str:
