@@ -7,10 +7,14 @@ The test sweep is an exact-SBC-like kernel (normal-gamma data, conjugate
 posterior, ranks of the truth among posterior draws) over two prior
 strengths. It lives in this module, which the spawned workers import through
 ``PYTHONPATH``; ``log`` makes every completed chunk append its index to a file,
-which counts computations across processes.
+which counts computations across processes. The kill tests wait on events,
+never on sleeps: a completed chunk sets a Dask ``Event`` (``event``) or writes
+a byte to a pipe (``notify``), and the test blocks on it, so a loaded runner
+only makes them slower, never flaky.
 """
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -62,11 +66,13 @@ def _ranks(keys, tau, num_obs, num_draws):
     return jax.vmap(one)(keys)
 
 
-def sbc_chunk(tau, replications, seed, log=None, delay=0.0, interrupt_at=None):
+def sbc_chunk(tau, replications, seed, log=None, delay=0.0, interrupt_at=None, event=None, notify=None):
     """Ranks of M and the posterior mean per replication; log the chunk once computed.
 
     ``interrupt_at``: raise ``KeyboardInterrupt`` (a Ctrl-C) in the chunk that
-    starts at that replication, of the first setting.
+    starts at that replication, of the first setting. Once computed, a chunk
+    sets the Dask ``Event`` named ``event`` and writes one byte to the file
+    descriptor ``notify``.
     """
     if interrupt_at == replications[0] and tau == 0.5:
         raise KeyboardInterrupt
@@ -75,6 +81,12 @@ def sbc_chunk(tau, replications, seed, log=None, delay=0.0, interrupt_at=None):
     if log is not None:
         with open(log, "a") as f:
             f.write(f"{tau} {int(replications[0])}\n")
+    if event is not None:
+        from distributed import Event
+
+        Event(event).set()
+    if notify is not None:
+        os.write(notify, b"x")
     return xr.Dataset(
         {"rank": ("replication", np.asarray(rank)), "theta": ("replication", np.asarray(theta))},
         attrs={"num_draws": NUM_DRAWS},
@@ -82,11 +94,18 @@ def sbc_chunk(tau, replications, seed, log=None, delay=0.0, interrupt_at=None):
 
 
 def make_sweep(
-    chunk_size=8, num_replications=NUM_REPLICATIONS, log=None, delay=0.0, seed=3, interrupt_at=None
+    chunk_size=8,
+    num_replications=NUM_REPLICATIONS,
+    log=None,
+    delay=0.0,
+    seed=3,
+    interrupt_at=None,
+    event=None,
+    notify=None,
 ):
     return Sweep(
         name="sbc_test",
-        chunk_fn=partial(sbc_chunk, log=log, delay=delay, interrupt_at=interrupt_at),
+        chunk_fn=partial(sbc_chunk, log=log, delay=delay, interrupt_at=interrupt_at, event=event, notify=notify),
         num_replications=num_replications,
         chunk_size=chunk_size,
         seed=seed,
@@ -163,14 +182,15 @@ def test_local_cluster_of_two_workers_equals_in_process_run(client, reference, t
 
 
 def test_killed_worker_is_replaced_and_the_result_is_unchanged(client, reference, tmp_path):
-    log = tmp_path / "log"
-    sweep = make_sweep(chunk_size=4, log=log, delay=0.25)
+    from distributed import Event
+
+    log, name = tmp_path / "log", f"chunk-done-{tmp_path.name}"
+    sweep = make_sweep(chunk_size=4, log=log, delay=0.25, event=name)
     box = {}
     thread = threading.Thread(target=lambda: box.update(result=run_sweep(sweep, client=client)))
     thread.start()
-    deadline = time.monotonic() + TIMEOUT
-    while len(logged(log)) < 2 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    # Block until a worker has finished a chunk: the cluster is up and computing.
+    assert Event(name, client=client).wait(TIMEOUT), "no chunk finished on the cluster"
     victim = next(iter(client.run(os.getpid).values()))
     os.kill(victim, signal.SIGKILL)
     thread.join(TIMEOUT)
@@ -188,19 +208,32 @@ import jax
 jax.config.update("jax_enable_x64", True)
 from test_distributed import make_sweep
 from btlt_ppl.validation.sweeps import run_sweep
-run_sweep(make_sweep(chunk_size=4, log={log!r}, delay=0.3), store={store!r})
+run_sweep(make_sweep(chunk_size=4, log={log!r}, delay=0.3, notify={notify}), store={store!r})
 """
+
+
+def wait_for_bytes(fd: int, count: int) -> None:
+    """Block until ``count`` bytes arrive on ``fd`` (each one a computed chunk); fail after TIMEOUT s of silence."""
+    received = 0
+    while received < count:
+        ready, _, _ = select.select([fd], [], [], TIMEOUT)
+        assert ready, f"the driver went silent after {received} chunks"
+        data = os.read(fd, count - received)
+        assert data, f"the driver ended after {received} chunks, before it could be interrupted"
+        received += len(data)
 
 
 def test_killed_driver_resumes_without_recomputing_a_stored_chunk(reference, tmp_path):
     log, store = tmp_path / "log", tmp_path / "chunks"
-    script = _DRIVER.format(tests=str(TESTS), log=str(log), store=str(store))
-    driver = subprocess.Popen([sys.executable, "-c", script])
-    deadline = time.monotonic() + TIMEOUT
-    while len(list((store / "sbc_test").glob("*.nc"))) < 3 and time.monotonic() < deadline:
-        assert driver.poll() is None, "the driver ended before it could be interrupted"
-        time.sleep(0.05)
+    read_end, write_end = os.pipe()
+    script = _DRIVER.format(tests=str(TESTS), log=str(log), store=str(store), notify=write_end)
+    driver = subprocess.Popen([sys.executable, "-c", script], pass_fds=(write_end,))
+    os.close(write_end)
+    # In-process chunks run in order, each stored before the next starts: the
+    # fourth computed chunk means three are on disk.
+    wait_for_bytes(read_end, 4)
     driver.send_signal(signal.SIGKILL)
+    os.close(read_end)
     driver.wait(TIMEOUT)
     stored = {p.name for p in (store / "sbc_test").glob("*.nc")}
     before = logged(log)

@@ -8,6 +8,7 @@ import pytest
 from btlt_ppl.envs.exact import reward_moments
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.learning.files import content_checksum
 from btlt_ppl.learning.library import (
     DEFAULT_LIBRARY_PRIOR,
     FORMAT_VERSION,
@@ -104,6 +105,7 @@ def test_load_rejects_truncated_corrupt_and_wrong_version_files(library, tmp_pat
     with pytest.raises(ValueError, match="format_version"):
         TaskLibrary.load(tmp_path / "future.nc")
     ds = library.to_dataset().drop_vars("q_values")
+    ds.attrs["checksum"] = content_checksum(ds)
     ds.to_netcdf(tmp_path / "missing.nc", engine="h5netcdf")
     with pytest.raises(ValueError, match="damaged"):
         TaskLibrary.load(tmp_path / "missing.nc")

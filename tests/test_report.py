@@ -17,7 +17,7 @@ def test_report_writes_page_summary_results_and_figures(tmp_path, fake_report_su
     out = tmp_path / "rep"
     result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--seed", "3"])
     assert result.exit_code == 0, result.output
-    assert sorted(p.name for p in out.iterdir()) == ["fake.nc", "figures", "index.html", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".btlt_report", "fake.nc", "figures", "index.html", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["passed"] and summary["seed"] == 3 and summary["profile"] == "tiny"
     assert summary["suites"]["fake"]["checks"] == {"x_is_fine": True}
@@ -36,10 +36,11 @@ def test_failed_check_sets_exit_code_but_still_writes_the_report(tmp_path, fake_
     assert json.loads((out / "summary.json").read_text())["passed"] is False
 
 
-def test_existing_folder_is_refused_without_force_and_replaced_whole_with_it(tmp_path, fake_report_suite):
+def test_existing_report_is_refused_without_force_and_replaced_whole_with_it(tmp_path, fake_report_suite):
     fake_report_suite()
     out = tmp_path / "rep"
-    out.mkdir()
+    first = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny"])
+    assert first.exit_code == 0, first.output
     (out / "keep.txt").write_text("old")
     refused = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny"])
     assert refused.exit_code == 2 and "--force" in refused.output
@@ -50,6 +51,16 @@ def test_existing_folder_is_refused_without_force_and_replaced_whole_with_it(tmp
     assert [p.name for p in tmp_path.iterdir()] == ["rep"]
 
 
+def test_force_refuses_a_folder_that_no_report_wrote(tmp_path, fake_report_suite):
+    fake_report_suite()
+    out = tmp_path / "data"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    forced = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--force"])
+    assert forced.exit_code == 2 and "no report" in forced.output
+    assert (out / "precious.txt").read_text() == "keep me"
+
+
 def test_unknown_profile_and_unwritable_destination_are_refused(tmp_path, fake_report_suite):
     fake_report_suite()
     bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "r"), "--profile", "huge"])
@@ -57,7 +68,7 @@ def test_unknown_profile_and_unwritable_destination_are_refused(tmp_path, fake_r
     blocker = tmp_path / "file"
     blocker.write_text("x")
     unwritable = runner.invoke(cli.app, ["report", "--out", str(blocker / "r"), "--profile", "tiny"])
-    assert unwritable.exit_code == 2 and "cannot create" in unwritable.output
+    assert unwritable.exit_code == 2 and "cannot write" in unwritable.output
     assert blocker.read_text() == "x"
 
 

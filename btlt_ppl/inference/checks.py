@@ -151,16 +151,15 @@ def check_index(name: str, x, size: int) -> None:
 
     Raises
     ------
-    TypeError
-        When ``x`` does not hold integers.
     ValueError
-        Naming ``name``, the range and the first entry outside it.
+        Naming ``name``, the range and the first entry outside it, or the
+        dtype when ``x`` does not hold integers.
     """
     value = concrete(x)
     if value is None:
         return
     if not np.issubdtype(value.dtype, np.integer):
-        raise TypeError(f"{name} must hold integers in [0, {size}); got dtype {value.dtype}")
+        raise ValueError(f"{name} must hold integers in [0, {size}); got dtype {value.dtype}")
     bad = (value < 0) | (value >= size)
     if bad.any():
         raise ValueError(

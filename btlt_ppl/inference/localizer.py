@@ -394,8 +394,6 @@ class Localizer:
 
         Raises
         ------
-        TypeError
-            When ``keys`` do not hold integers.
         ValueError
             Naming ``keys`` (or ``pair``) or ``rewards`` (or ``reward``), the
             allowed range and the first bad entry, or the shapes that differ.
@@ -403,12 +401,16 @@ class Localizer:
         key_name, reward_name = ("pair", "reward") if scalar else ("keys", "rewards")
         key_value, reward_value = concrete(keys), concrete(rewards)
         if key_value is not None:
-            if scalar and key_value.ndim != 0:
-                raise ValueError(f"{key_name} must be one integer in [0, {self.num_pairs}); got shape {key_value.shape}")
+            if scalar and (
+                key_value.ndim != 0
+                or not np.issubdtype(key_value.dtype, np.integer)
+                or not 0 <= key_value < self.num_pairs
+            ):
+                raise ValueError(f"{key_name} must be an integer in [0, {self.num_pairs}); got {keys!r}")
             check_index(key_name, key_value, self.num_pairs)
         if reward_value is not None:
             if reward_value.dtype.kind not in "iuf":
-                raise TypeError(f"{reward_name} must be real numbers; got dtype {reward_value.dtype}")
+                raise ValueError(f"{reward_name} must be real numbers; got dtype {reward_value.dtype}")
             if scalar and reward_value.ndim != 0:
                 raise ValueError(f"{reward_name} must be one number; got shape {reward_value.shape}")
             check_finite(reward_name, reward_value)
