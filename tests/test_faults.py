@@ -187,6 +187,14 @@ def test_library_round_trips_and_a_changed_value_fails_its_checksum(tiny_library
         TaskLibrary.load(path)
 
 
+def test_version_1_library_without_checksum_loads_with_a_warning(tiny_library, tmp_path):
+    ds = tiny_library.to_dataset()
+    ds.attrs["format_version"] = 1
+    ds.to_netcdf(tmp_path / "v1.nc", engine="h5netcdf")
+    with pytest.warns(UserWarning, match="without a checksum"):
+        assert TaskLibrary.load(tmp_path / "v1.nc").equals(tiny_library)
+
+
 @pytest.mark.parametrize(
     ("variable", "value", "match"),
     [("slip", 1.7, "slip must lie in"), ("goal_std", -1.0, "goal_std must be finite and > 0"), ("q_values", np.nan, "q_values must be finite")],

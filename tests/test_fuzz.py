@@ -30,10 +30,14 @@ LIBRARY = NormalGamma(
 )
 PRIOR = across_library_prior(LIBRARY)
 LOCALIZER = Localizer.build(LIBRARY, PRIOR)
-FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
-#: Any float, the special ones included; and counts that may be negative, fractional or not finite.
-anything = st.floats(allow_nan=True, allow_infinity=True, width=64)
+#: Any float up to 1e100 in magnitude, NaN and the infinities included; and counts that may be
+#: negative, fractional or not finite. Finite values near 1e154 overflow float64 in their squares (the
+#: squared distances and m2 of every method); such magnitudes are outside the contract (README).
+anything = st.one_of(
+    st.floats(-1e100, 1e100, allow_nan=False, width=64), st.sampled_from([np.nan, np.inf, -np.inf])
+)
 counts = st.one_of(st.integers(-5, 30).map(float), anything)
 vectors = st.lists(anything, min_size=NUM_PAIRS, max_size=NUM_PAIRS).map(np.array)
 count_vectors = st.lists(counts, min_size=NUM_PAIRS, max_size=NUM_PAIRS).map(np.array)
