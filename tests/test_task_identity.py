@@ -159,7 +159,7 @@ def test_the_marginal_model_needs_the_rewards_and_bad_arguments_are_refused():
         task_identity_marginal_model(library, jnp.asarray(key_index))
     with pytest.raises(ValueError, match="case must be one of"):
         task_identity_conjugacy("exact")
-    with pytest.raises(ValueError, match="num_samples must be a positive integer"):
+    with pytest.raises(ValueError, match="num_samples must be an integer >= 1"):
         task_identity_conjugacy(num_samples=0)
     with pytest.raises(ValueError, match="sampler must be one of"):
         sample_task_identity(jax.random.key(0), task_identity_model, "gibbs")

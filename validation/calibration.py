@@ -263,18 +263,14 @@ def _predictions(library, target_prior, keys, rewards, budget):
 
 def _check_sizes(profile: str, overrides: dict) -> dict:
     sizes = resolve_sizes(SIZES, profile, overrides)
-    budgets = tuple(sizes["budgets"])
-    if (
-        not budgets
-        or any(isinstance(b, bool) or int(b) != b or b < 1 for b in budgets)
-        or list(budgets) != sorted(set(budgets))
-    ):
+    budgets = [check_count("budgets entry", b) for b in sizes["budgets"]]
+    if not budgets or budgets != sorted(set(budgets)):
         raise ValueError(f"budgets must be increasing integers >= 1; got {sizes['budgets']!r}")
     for name in ("num_seeds", "num_resamples"):
         check_count(name, sizes[name])
     if not 0 <= sizes["slip"] < 1:
         raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
-    return {**sizes, "budgets": [int(b) for b in budgets]}
+    return {**sizes, "budgets": budgets}
 
 
 def _episodes(library, sizes, seed, progress):

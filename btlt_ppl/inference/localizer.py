@@ -352,7 +352,7 @@ class Localizer:
 
         ``O(n_tasks)``; pure and jittable. Concrete arguments are checked
         before tracing; inside a caller's own ``jit`` they are tracers and
-        unchecked (an out-of-range ``pair`` is then clamped by JAX's indexing
+        unchecked (JAX indexing then clamps or drops an out-of-range ``pair``
         and a NaN ``reward`` propagates): use :meth:`checked_update` there.
 
         Raises

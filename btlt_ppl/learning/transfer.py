@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_count
+from btlt_ppl.inference.checks import check_count, check_real
 from btlt_ppl.learning.agents import QLearningResult, q_learning
 from btlt_ppl.envs.grid import EnvParams, GridWorld
 from btlt_ppl.envs.keys import key_index
@@ -257,9 +257,9 @@ def localize_and_transfer(
     ):
         check_count(name, value)
     for name, value in (("epsilon", epsilon), ("learning_rate", learning_rate)):
-        if not 0 <= value <= 1:
+        if not 0 <= check_real(name, value) <= 1:
             raise ValueError(f"{name} must lie in [0, 1]; got {value!r}")
-    if not 0 <= gamma < 1:
+    if not 0 <= check_real("gamma", gamma) < 1:
         raise ValueError(f"gamma must lie in [0, 1); got {gamma!r}")
     library.world.check_params(params, batched=False)
     if float(np.asarray(params.slip)) != library.slip:
