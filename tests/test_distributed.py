@@ -44,8 +44,9 @@ from btlt_ppl.inference.normal_gamma import NormalGamma, posterior, reward_stats
 TESTS = Path(__file__).resolve().parent
 NUM_OBS, NUM_DRAWS = 5, 19
 NUM_REPLICATIONS = 24
-#: Bounds every wait on the cluster: a spawned worker imports JAX in a few seconds.
-TIMEOUT = 60
+#: Bounds every wait on an event: only a hang reaches it. No test relies on how long a step takes (a
+#: loaded 2-core runner took 60 s for a spawned driver to import JAX and compile its first chunk).
+TIMEOUT = 600
 
 
 @partial(jax.jit, static_argnames=("num_obs", "num_draws"))
