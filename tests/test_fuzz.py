@@ -30,6 +30,8 @@ LIBRARY = NormalGamma(
 )
 PRIOR = across_library_prior(LIBRARY)
 LOCALIZER = Localizer.build(LIBRARY, PRIOR)
+#: One compiled checked step for every checkify test.
+CHECKED_STEP = jax.jit(LOCALIZER.checked_update)
 FUZZ = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 #: Any float up to 1e100 in magnitude, NaN and the infinities included; and counts that may be
@@ -114,15 +116,13 @@ def test_localizer_update_is_finite_or_names_the_bad_argument(pair, reward):
 def test_checked_update_inside_a_users_jit_raises_on_throw(pair, reward):
     from jax.experimental import checkify
 
-    step = jax.jit(LOCALIZER.checked_update)
-    error, _ = step(LOCALIZER.init(), jnp.asarray(pair), jnp.asarray(reward))
+    error, _ = CHECKED_STEP(LOCALIZER.init(), jnp.asarray(pair), jnp.asarray(reward))
     with pytest.raises(checkify.JaxRuntimeError, match="pair must lie|reward must be finite"):
         error.throw()
 
 
 def test_checked_update_of_valid_input_equals_update():
-    step = jax.jit(LOCALIZER.checked_update)
-    error, state = step(LOCALIZER.init(), jnp.asarray(2), jnp.asarray(-3.0))
+    error, state = CHECKED_STEP(LOCALIZER.init(), jnp.asarray(2), jnp.asarray(-3.0))
     error.throw()
     expected = LOCALIZER.update(LOCALIZER.init(), 2, -3.0)
     jax.tree.map(np.testing.assert_array_equal, state, expected)
