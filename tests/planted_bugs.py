@@ -27,13 +27,17 @@ from typing import NamedTuple
 ROOT = Path(__file__).resolve().parent.parent
 
 #: The tests run against every mutant: the math, the localizer, the episodes and the counterexamples.
-TESTS = (
-    "tests/test_normal_gamma.py",
-    "tests/test_localize.py",
-    "tests/test_localizer.py",
-    "tests/test_novelty_methods.py",
-    "tests/test_rollout.py",
-    "tests/test_evidence_direction.py",
+TESTS = tuple(
+    str(path.relative_to(ROOT))
+    for name in (
+        "test_normal_gamma.py",
+        "test_localize.py",
+        "test_localizer.py",
+        "test_novelty_methods.py",
+        "test_rollout.py",
+        "test_evidence_direction.py",
+    )
+    for path in sorted((ROOT / "tests").rglob(name))
 )
 
 
@@ -47,32 +51,32 @@ class Bug(NamedTuple):
 BUGS = (
     Bug(
         "btlt_scale_without_count",
-        "btlt_ppl/localize.py",
+        "btlt_ppl/inference/likelihoods.py",
         "        + 0.5 * jnp.log(n)\n"
         "        - (tables.alpha + 0.5) * jnp.log1p(n * (scored - tables.theta) ** 2 * tables.inv_two_beta)",
         "        - (tables.alpha + 0.5) * jnp.log1p((scored - tables.theta) ** 2 * tables.inv_two_beta)",
     ),
     Bug(
         "novelty_critical_value_not_squared",
-        "btlt_ppl/localize.py",
+        "btlt_ppl/inference/novelty.py",
         "    return contrast.diff**2 > critical_value**2 * contrast.variance",
         "    return contrast.diff**2 > critical_value * contrast.variance",
     ),
     Bug(
         "shrinkage_term_of_beta_with_wrong_sign",
-        "btlt_ppl/normal_gamma.py",
+        "btlt_ppl/inference/normal_gamma.py",
         "    beta_post = beta + m2 / 2 + tau * n * (rbar - theta) ** 2 / (2 * tau_post)",
         "    beta_post = beta + m2 / 2 - tau * n * (rbar - theta) ** 2 / (2 * tau_post)",
     ),
     Bug(
         "btlt_scores_the_prior_shrunk_mean",
-        "btlt_ppl/localize.py",
+        "btlt_ppl/inference/localizer.py",
         '        scored = stats_b.mean if self.statistic == "sample_mean" else target.theta',
         "        scored = target.theta",
     ),
     Bug(
         "novel_predictive_without_prior_spread",
-        "btlt_ppl/localize.py",
+        "btlt_ppl/inference/likelihoods.py",
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
         "    nu_scale2 = 2 * beta0 * (1 / n)",
     ),

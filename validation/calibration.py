@@ -93,6 +93,7 @@ from scipy import stats
 from tqdm import tqdm
 
 from btlt_ppl.envs.keys import check_reward_key, key_index
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
@@ -262,20 +263,14 @@ def _predictions(library, target_prior, keys, rewards, budget):
 
 def _check_sizes(profile: str, overrides: dict) -> dict:
     sizes = resolve_sizes(SIZES, profile, overrides)
-    budgets = tuple(sizes["budgets"])
-    if (
-        not budgets
-        or any(isinstance(b, bool) or int(b) != b or b < 1 for b in budgets)
-        or list(budgets) != sorted(set(budgets))
-    ):
+    budgets = [check_count("budgets entry", b) for b in sizes["budgets"]]
+    if not budgets or budgets != sorted(set(budgets)):
         raise ValueError(f"budgets must be increasing integers >= 1; got {sizes['budgets']!r}")
     for name in ("num_seeds", "num_resamples"):
-        value = sizes[name]
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+        check_count(name, sizes[name])
     if not 0 <= sizes["slip"] < 1:
         raise ValueError(f"slip must lie in [0, 1); got {sizes['slip']!r}")
-    return {**sizes, "budgets": [int(b) for b in budgets]}
+    return {**sizes, "budgets": budgets}
 
 
 def _episodes(library, sizes, seed, progress):
