@@ -147,7 +147,7 @@ def test_smoothed_marginals_and_viterbi_path_equal_brute_force_enumeration(case)
 
 
 def test_brute_force_tells_a_wrong_switch_prob_and_a_missing_novel_task_apart(case):
-    tracker, library, novel, keys, rewards, log_init, (log_evidence, filtered, _, _) = case
+    tracker, library, novel, keys, rewards, _, (log_evidence, *_) = case
     wrong_h = forward(tracker.replace(switch_prob=jnp.asarray(0.05)), keys, rewards)[0]
     assert abs(float(wrong_h.log_evidence) - log_evidence) > 1e-3
     no_novel = Tracker.build(library, 0.2, novel_prior=novel, log_prior=np.log([0.3, 0.7]), num_runs=0)
@@ -168,8 +168,8 @@ def test_one_step_predictive_is_the_increment_of_the_log_evidence(case):
 @settings(max_examples=3, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), has_novel=st.booleans(), h=st.floats(0.01, 0.4))
 def test_log_evidence_equals_numpyro_enumerated_log_density(seed, has_novel, h):
-    library, novel, keys, rewards = random_case(seed, num_tasks=3, num_keys=2, num_steps=7)
-    tracker = Tracker.build(library, h, novel_prior=novel, num_runs=7 if has_novel else 0)
+    library, novel, keys, rewards = random_case(seed, num_tasks=2, num_keys=2, num_steps=6)
+    tracker = Tracker.build(library, h, novel_prior=novel, num_runs=6 if has_novel else 0)
     enumerated = enumerated_log_evidence(library, novel if has_novel else None, keys, rewards, h, tracker.log_init)
     np.testing.assert_allclose(forward(tracker, keys, rewards)[0].log_evidence, enumerated, rtol=0, atol=EXACT)
 

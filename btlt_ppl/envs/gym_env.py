@@ -136,11 +136,19 @@ class GridWorldEnv(gymnasium.Env):
     def reset(self, *, seed=None, options=None):
         """Start an episode; ``options={"state": (x, y, heading)}`` places the agent.
 
+        ``options={"params": p}`` switches the task to the ``EnvParams`` ``p``
+        (of the same world) from this episode on; with ``"keep_state": True``
+        as well the agent stays where it is, so the task changes mid-run
+        without warning to a learner that sees only the rewards.
+
         Raises
         ------
         ValueError
             When the placed state is off the grid, has a heading outside
-            [0, 8) or lies on an active absorbing goal.
+            [0, 8) or lies on an active absorbing goal, or ``keep_state`` is
+            asked for before the first reset.
+        TypeError
+            When ``options["params"]`` is not an ``EnvParams``.
         """
         super().reset(seed=seed)
         if seed is not None:
@@ -149,7 +157,15 @@ class GridWorldEnv(gymnasium.Env):
             self._key = jax.random.key(int(self.np_random.integers(2**63 - 1)))
         key = self._next_key()
         options = options or {}
-        if "state" in options:
+        if "params" in options:
+            if not isinstance(options["params"], EnvParams):
+                raise TypeError(f"options['params'] must be an EnvParams; got {type(options['params']).__name__}")
+            self.params = options["params"]
+        if options.get("keep_state"):
+            if self._state is None:
+                raise ValueError("options['keep_state'] needs an earlier reset: there is no state to keep")
+            state = self._state
+        elif "state" in options:
             state = self._placed_state(options["state"])
         else:
             _, state = self._reset_fn(key, self.params)

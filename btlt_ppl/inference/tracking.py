@@ -424,7 +424,6 @@ class Tracker:
             When a concrete ``key`` is not an integer in ``[0, P)``.
         """
         self._check_key(key)
-        n = self.num_tasks
         row = TrackerTables(*(x[key] for x in self.tables))
         emit_lib = row.log_norm - row.power * jnp.log1p((reward - row.loc) ** 2 * row.inv_spread)
         pred_lib, pred_runs, pred_new = self._predicted(state)

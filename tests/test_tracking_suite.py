@@ -1,0 +1,62 @@
+"""The tracking suite and figure at the tiny profile, and the Gym env's task switch via reset options."""
+
+import jax
+import numpy as np
+import pytest
+
+from btlt_ppl.envs.grid import GridWorld
+from btlt_ppl.envs.gym_env import GridWorldEnv
+from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.paper_figures import fig_tracking
+from btlt_ppl.validation import tracking
+from btlt_ppl.validation.results import load_result
+
+
+@pytest.fixture(scope="module")
+def result():
+    return tracking.run("tiny", seed=0, progress=False)
+
+
+def test_tracking_suite_reports_every_method_at_every_slip_and_its_sbc_controls_fail(result):
+    grid, sbc = result["grid"].to_dataset(), result["sbc"].to_dataset()
+    assert {"filter", "novelty_restart", "window_100", "pelt_hindsight", "filter_pair_keys"} <= set(
+        grid.technique.values)
+    delay = grid.metric_value.sel(metric=["median_delay", "false_switches_per_10k"])
+    assert np.isfinite(delay.sel(technique="filter").values).all()
+    checks = dict(zip(sbc.check.values, sbc.check_passed.values))
+    assert checks["sbc_ranks_uniform_for_the_exact_filter"]
+    assert checks["sbc_fails_for_a_filter_with_4h"]
+    assert checks["sbc_fails_for_a_filter_without_the_novel_task"]
+    assert set(tracking.plot(result)) == {"methods", "against_h", "recovery_and_sbc"}
+    assert "<p>" in tracking.describe(result)
+
+
+def test_tracking_suite_rejects_bad_sizes():
+    with pytest.raises(ValueError, match="switch_prob_grid"):
+        tracking.run("tiny", switch_prob_grid=[0.1, 0.01])
+    with pytest.raises(ValueError, match="slips"):
+        tracking.run("tiny", slips=[1.5])
+
+
+def test_fig_tracking_saves_its_variables_and_claims(tmp_path):
+    nc = fig_tracking.compute("tiny", 0, tmp_path)
+    png = fig_tracking.plot(nc, tmp_path)
+    ds = load_result(nc)
+    assert {"p_filtered", "p_smoothed", "true_task"} <= set(ds.data_vars)
+    np.testing.assert_allclose(ds.p_filtered.sum("task"), 1.0, atol=1e-9)
+    assert list(ds.check.values) == [c.key for c in fig_tracking.claims(ds)]
+    assert png.stat().st_size > 10_000
+
+
+def test_gym_reset_options_switch_the_task_and_keep_the_state():
+    world = GridWorld(width=4, height=4)
+    suite = four_corner_suite(2, 0.0, key=0, width=4, height=4)
+    env = GridWorldEnv(world, jax.tree.map(lambda x: x[0], suite.params))
+    obs, _ = env.reset(seed=0, options={"state": (1, 1, 0)})
+    second = jax.tree.map(lambda x: x[1], suite.params)
+    kept, _ = env.reset(options={"params": second, "keep_state": True})
+    assert kept == obs and env.params is second
+    with pytest.raises(TypeError, match="params"):
+        env.reset(options={"params": {"slip": 0.1}})
+    with pytest.raises(ValueError, match="keep_state"):
+        GridWorldEnv(world).reset(options={"keep_state": True})

@@ -1,0 +1,630 @@
+r"""Tasks that change without warning: the tracking filter against restarted localizers and hindsight changepoints.
+
+**Grid world** (node ``grid``; four-corner suite, transition keys, at each
+slip of ``slips``). The target switches at unknown times: at each world step
+it leaves its task with probability :math:`h` (``true_switch_probs``), for a
+novel task with probability ``novel_share`` (a fresh draw of the suite, a new
+one at every entry; from a novel task it goes to a library task), else for a
+uniformly drawn other library task. The agent's behaviour does not depend on
+any method, so that every method sees the same rewards: at each episode start
+it picks a library task at random and follows that task's greedy policy with
+:math:`\epsilon = 0.1` (goals are absorbing, so it reaches a corner every few
+dozen steps). Methods, each labelling every step with a task or "novel":
+
+- ``filter``: :class:`~btlt_ppl.inference.tracking.Tracker` at the true :math:`h`
+  (argmax of the filtered posterior over the :math:`n + 1` tasks);
+- ``filter_ml_h``: the filter at the :math:`h` of ``switch_prob_grid`` with
+  the largest marginal likelihood of the run (chosen with hindsight);
+- ``filter_mixed_h``: online, the filtered posteriors of the grid averaged
+  with weights :math:`p(h \mid r_{1:t})` (uniform prior on the grid);
+- ``filter_pair_keys``: the filter at the true :math:`h` on pair-keyed
+  statistics of the same steps, where slip makes the rewards mixtures that the
+  Student-t predictive does not model;
+- ``window_W``: the paper's localizer (BTLT with the Bayesian novel task,
+  argmax of :meth:`~btlt_ppl.inference.localizer.Localizer.novelty_posterior`) restarted
+  every :math:`W` steps (``windows``);
+- ``novelty_restart``: the same localizer restarted whenever its novelty test
+  fires (the paper's per-key z-test, :math:`c = 0.95`, 7 samples);
+- ``pelt_hindsight``: offline, PELT (``ruptures``) on the whole run's
+  per-step log predictive of every task (the filter's own emissions, minus
+  their maximum, clipped at -10), an :math:`\ell_2` mean-shift cost, then each
+  segment labelled by its exact posterior (library predictives and the novel
+  task's normal-gamma marginal likelihood); its penalty is the best of
+  ``pelt_penalties`` by step accuracy, chosen with the truth (an oracle: the
+  most favourable reading of the baseline). Missing ``ruptures``
+  (``pip install -e '.[tracking]'``) leaves its rows NaN.
+
+Per method: ``detection_rate`` (switches whose new task is labelled before the
+next switch), ``median_delay`` (steps from a switch to that label),
+``false_switches_per_10k`` (label changes that are not such a detection, per
+10,000 steps), ``segment_end_accuracy`` (the label just before the next
+switch is the task switched to) and ``step_accuracy``. The filter's metrics
+over ``switch_prob_grid`` are the same against its :math:`h`; the
+maximum-likelihood :math:`h` per run shows how well :math:`h` is recovered.
+
+**Simulation-based calibration** (node ``sbc``): data simulated from the
+tracking model itself (:func:`~btlt_ppl.models.tracking.sample_tracking`, a
+small random library), posterior task paths drawn by forward filtering,
+backward sampling (:func:`~btlt_ppl.inference.tracking_offline.sample_paths`); the ranks
+of the number of switches, the first switch, the steps in the novel task and
+the task at four steps are uniform (:func:`~btlt_ppl.testing.sbc_uniformity_test`),
+and two negative controls fail: a filter with :math:`4h`, and one without the
+novel task.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+
+from btlt_ppl.envs.grid import NUM_ACTIONS
+from btlt_ppl.envs.keys import key_index
+from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.inference.normal_gamma import (
+    NormalGamma,
+    RewardStats,
+    log_marginal_likelihood,
+    log_predictive_density,
+)
+from btlt_ppl.inference.tracking import Tracker, forward
+from btlt_ppl.inference.tracking_offline import sample_paths, switch_points
+from btlt_ppl.learning.agents import greedy_action
+from btlt_ppl.learning.rollout import make_localizer
+from btlt_ppl.models.tracking import sample_tracking
+from btlt_ppl.testing import sbc_uniformity_test
+from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count, resolve_sizes
+
+try:
+    import ruptures
+except ImportError:  # an optional extra: the hindsight baseline is left out
+    ruptures = None
+
+__all__ = ["METRICS", "NOVEL_POOL", "SIZES", "TITLE", "describe", "plot", "run", "switch_schedule", "switching_rollout"]
+
+TITLE = "Tasks that change without warning: the tracking filter against restarted localizers and hindsight changepoints"
+
+METRICS = ("detection_rate", "median_delay", "false_switches_per_10k", "segment_end_accuracy", "step_accuracy")
+EPSILON = 0.1
+NUM_RUNS = 32  # novel runs the filter keeps (TrackerInfo.log_pruned measures what is dropped)
+#: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS costs.
+REFERENCE_RUNS = 128
+NOVEL_POOL = 8
+CLIP = 10.0
+#: "Most runs" for the recovered h: a rate estimated from the 5-50 switches of
+#: a run has a Poisson error of 15-45 %, and missed short segments bias it
+#: down, so a run may land one grid step (a factor of about 3) off.
+ML_H_SHARE = 0.75
+#: The filter with NUM_RUNS runs labels at least this share of steps as the REFERENCE_RUNS one does.
+REFERENCE_AGREEMENT = 0.99
+SBC_QUANTITIES = ("num_switches", "first_switch", "steps_novel", "task_q1", "task_mid", "task_q3", "task_last")
+#: Family-wise false-alarm rate of each SBC test (Bonferroni over its quantities).
+SBC_ALPHA = 1e-3
+SBC_BINS = 8
+#: The simulated chain's h: a few switches and a novel run or so per simulated path.
+SBC_SWITCH_PROB = 0.05
+
+SIZES = {
+    "tiny": {
+        "slips": [0.1], "num_tasks": 4, "width": 5, "height": 5, "samples_per_pair": 500,
+        "runs": 2, "num_steps": 1000, "true_switch_probs": [3e-3], "novel_share": 0.25,
+        "switch_prob_grid": [1e-3, 3e-3, 1e-2], "windows": [100], "pelt_penalties": [30.0],
+        "sbc_sims": 100, "sbc_steps": 20, "sbc_draws": 15,
+    },
+    "quick": {
+        "slips": [0.01, 0.1, 0.2], "num_tasks": 14, "width": 10, "height": 10, "samples_per_pair": 10_000,
+        "runs": 3, "num_steps": 5000, "true_switch_probs": [1e-3, 3e-3], "novel_share": 0.25,
+        "switch_prob_grid": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2], "windows": [250, 1000],
+        "pelt_penalties": [30.0, 100.0], "sbc_sims": 300, "sbc_steps": 50, "sbc_draws": 31,
+    },
+    "paper": {
+        "slips": [0.01, 0.1, 0.2], "num_tasks": 14, "width": 10, "height": 10, "samples_per_pair": 10_000,
+        "runs": 12, "num_steps": 20_000, "true_switch_probs": [3e-4, 1e-3, 3e-3], "novel_share": 0.25,
+        "switch_prob_grid": [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2], "windows": [250, 1000],
+        "pelt_penalties": [10.0, 30.0, 100.0], "sbc_sims": 1000, "sbc_steps": 80, "sbc_draws": 31,
+    },
+}
+
+_KEY_TAG = 16
+_NOVEL_TAG = 17
+_SBC_TAG = 18
+
+
+# --------------------------------------------------------------------------- the world
+
+
+def switch_schedule(key, h, novel_share, num_tasks: int, num_steps: int):
+    """``(label, params_index)`` ``[T]``: a random task path (``n`` = novel) and which task parameters each step uses.
+
+    At each step the target leaves its task with probability ``h``: from a
+    library task for the novel task with probability ``novel_share``, else for
+    a uniformly drawn other library task; from the novel task for a uniformly
+    drawn library task. The novel runs cycle through ``NOVEL_POOL`` parameter
+    sets, indexed after the library's ``num_tasks``.
+    """
+    key_first, key_moves = jax.random.split(key)
+
+    def move(carry, k):
+        state, runs = carry
+        key_switch, key_novel, key_other = jax.random.split(k, 3)
+        other = jax.random.randint(key_other, (), 0, num_tasks - 1, jnp.int32)
+        other = jnp.where(state == num_tasks, jax.random.randint(key_other, (), 0, num_tasks, jnp.int32),
+                          other + (other >= state))
+        to_novel = (state != num_tasks) & (jax.random.uniform(key_novel) < novel_share)
+        new = jnp.where(jax.random.uniform(key_switch) < h, jnp.where(to_novel, num_tasks, other), state)
+        runs = runs + ((new == num_tasks) & (state != num_tasks))
+        return (new, runs), (new, runs)
+
+    first = jax.random.randint(key_first, (), 0, num_tasks, jnp.int32)
+    _, (label, runs) = jax.lax.scan(move, (first, jnp.int32(0)), jax.random.split(key_moves, num_steps - 1))
+    label, runs = jnp.append(first, label), jnp.append(jnp.int32(0), runs)
+    return label, jnp.where(label == num_tasks, num_tasks + (runs - 1) % NOVEL_POOL, label)
+
+
+@partial(jax.jit, static_argnames=("world",))
+def switching_rollout(key, params, q_values, index, world):
+    r"""One run in a target whose task parameters change per step: ``(pair, outcome, reward)`` ``[T]``.
+
+    Step :math:`t` uses ``params[index[t]]`` (an :class:`~btlt_ppl.envs.grid.EnvParams`
+    stack); the agent does not depend on any method, so every method sees the
+    same rewards: at each episode start it picks a library task at random and
+    follows its greedy policy (``q_values`` ``[n_tasks, S, A]``) with
+    :math:`\epsilon` = ``EPSILON``.
+    """
+    num_tasks = q_values.shape[0]
+    key_reset, key_follow, key_steps = jax.random.split(key, 3)
+    obs, env_state = world.reset(key_reset, jax.tree.map(lambda x: x[index[0]], params))
+
+    def body(carry, xs):
+        obs, env_state, follow = carry
+        k, i = xs
+        key_action, key_step, key_next = jax.random.split(k, 3)
+        action = greedy_action(q_values[follow], obs, key_action, EPSILON)
+        target = jax.tree.map(lambda x: x[i], params)
+        next_obs, env_state, reward, done, info = world.step_auto_reset(key_step, env_state, action, target)
+        follow = jnp.where(done, jax.random.randint(key_next, (), 0, num_tasks, jnp.int32), follow)
+        return (next_obs, env_state, follow), (obs * NUM_ACTIONS + action, info["outcome"], reward)
+
+    follow = jax.random.randint(key_follow, (), 0, num_tasks, jnp.int32)
+    _, out = jax.lax.scan(body, (obs, env_state, follow), (jax.random.split(key_steps, index.shape[0]), index))
+    return out
+
+
+@partial(jax.jit, static_argnames=("world", "num_steps"))
+def _rollout(key, params, q_values, h, novel_share, world, num_steps: int):
+    """One run: ``(label, pair, outcome, reward)`` ``[T]`` of the library-policy agent in the switching target."""
+    key_schedule, key_run = jax.random.split(key)
+    label, index = switch_schedule(key_schedule, h, novel_share, q_values.shape[0], num_steps)
+    return (label, *switching_rollout(key_run, params, q_values, index, world))
+
+
+# --------------------------------------------------------------------------- methods
+
+
+@jax.jit
+def _filter_labels(tracker: Tracker, keys, rewards, grid):
+    """Labels ``[grid + 1, T]`` (each grid :math:`h`, then the online mixture), log evidences ``[grid]``, pruned mass."""
+    trackers = tracker.replace(switch_prob=grid)
+    axes = jax.tree.map(lambda _: None, tracker).replace(switch_prob=0)
+    init = jax.vmap(lambda t: t.init(), in_axes=(axes,))(trackers)
+
+    def body(states, xs):
+        states, info = jax.vmap(lambda t, s: t.step(s, *xs), in_axes=(axes, 0))(trackers, states)
+        probs = jax.vmap(lambda t, s: t.posterior(s), in_axes=(axes, 0))(trackers, states)
+        weights = jax.nn.softmax(states.log_evidence)
+        labels = jnp.append(jnp.argmax(probs, -1), jnp.argmax(weights @ probs)).astype(jnp.int8)
+        return states, (labels, jnp.exp(info.log_pruned))
+
+    states, (labels, pruned) = jax.lax.scan(body, init, (keys, rewards))
+    return labels.T, states.log_evidence, pruned.max(0)
+
+
+@jax.jit
+def _localizer_labels(localizer, keys, rewards, window):
+    """Labels ``[T]`` of the localizer restarted every ``window`` steps, or (``window = 0``) when its novelty test fires."""
+
+    def body(state, xs):
+        t, k, r = xs
+        state = jax.tree.map(lambda a, b: jnp.where((window > 0) & (t % jnp.maximum(window, 1) == 0), a, b),
+                             localizer.init(), state)
+        state = localizer.update(state, k, r)
+        label = jnp.argmax(localizer.novelty_posterior(state)).astype(jnp.int8)
+        fired = (window == 0) & localizer.is_novel(state)
+        return jax.tree.map(lambda a, b: jnp.where(fired, a, b), localizer.init(), state), label
+
+    return jax.lax.scan(body, localizer.init(), (jnp.arange(keys.shape[0]), keys, rewards))[1]
+
+
+@jax.jit
+def _emissions(tracker: Tracker, keys, rewards):
+    """``[T, n + 1]`` log predictive of each reward under every library task and a fresh novel run."""
+    t = tracker.tables
+    lib = t.log_norm[keys] - t.power[keys] * jnp.log1p((rewards[:, None] - t.loc[keys]) ** 2 * t.inv_spread[keys])
+    novel = log_predictive_density(NormalGamma(*(x[keys] for x in tracker.novel_prior)), rewards)
+    return jnp.concatenate([lib, novel[:, None]], axis=1)
+
+
+if ruptures is not None:
+
+    class _CumulativeL2(ruptures.base.BaseCost):
+        r"""ruptures' :math:`\ell_2` cost :math:`\sum_d \sum_{t \in [a, b)} (x_{td} - \bar x_d)^2` from prefix sums, ``O(d)`` per segment."""
+
+        model = "l2_prefix_sums"
+        min_size = 2
+
+        def fit(self, signal):
+            self.signal = np.asarray(signal, float)
+            zero = np.zeros((1, self.signal.shape[1]))
+            self._sum = np.concatenate([zero, np.cumsum(self.signal, 0)])
+            self._sum2 = np.concatenate([zero, np.cumsum(self.signal**2, 0)])
+            return self
+
+        def error(self, start, end):
+            s1 = self._sum[end] - self._sum[start]
+            return float(np.sum(self._sum2[end] - self._sum2[start] - s1**2 / (end - start)))
+
+
+def _segment_label(tracker: Tracker, emissions, keys, rewards, log_init):
+    """The most probable task of one segment: library predictives summed, the novel task's marginal likelihood."""
+    num_keys = tracker.num_keys
+    count = np.bincount(keys, minlength=num_keys).astype(float)
+    mean = np.bincount(keys, rewards, num_keys) / np.maximum(count, 1)
+    m2 = np.bincount(keys, (rewards - mean[keys]) ** 2, num_keys)
+    stats = RewardStats(*(jnp.asarray(x) for x in (count, mean, m2)))
+    novel = float(jnp.sum(log_marginal_likelihood(tracker.novel_prior, stats)))
+    return int(np.argmax(np.append(emissions[:, :-1].sum(0), novel) + log_init))
+
+
+def _pelt_labels(tracker: Tracker, emissions, keys, rewards, penalty):
+    signal = np.maximum(emissions - emissions.max(1, keepdims=True), -CLIP)
+    ends = ruptures.Pelt(custom_cost=_CumulativeL2(), min_size=10, jump=20).fit(signal).predict(pen=penalty)
+    labels, start = np.empty(len(keys), np.int8), 0
+    log_init = np.asarray(tracker.log_init)
+    for end in ends:
+        labels[start:end] = _segment_label(tracker, emissions[start:end], keys[start:end], rewards[start:end], log_init)
+        start = end
+    return labels
+
+
+def _metrics(truth, labels):
+    """The :data:`METRICS` of ``labels`` ``[runs, T]`` against the true path ``truth`` ``[runs, T]``."""
+    delays, ends, detected, false, steps = [], [], 0, 0, truth.size
+    num_switches = 0
+    for path, est in zip(truth, labels):
+        starts = np.flatnonzero(np.diff(path)) + 1
+        bounds = np.concatenate([[0], starts, [len(path)]])
+        detections = set()
+        for s, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
+            hit = np.flatnonzero(est[a:b] == path[a])
+            if hit.size:
+                detections.add(a + hit[0])
+            if s > 0:
+                num_switches += 1
+                detected += bool(hit.size)
+                delays += [hit[0]] if hit.size else []
+                ends.append(est[b - 1] == path[a])
+        changes = np.flatnonzero(np.diff(est)) + 1
+        false += sum(int(t not in detections) for t in changes)
+    return {
+        "detection_rate": detected / max(num_switches, 1),
+        "median_delay": float(np.median(delays)) if delays else np.nan,
+        "false_switches_per_10k": 1e4 * false / steps,
+        "segment_end_accuracy": float(np.mean(ends)) if ends else np.nan,
+        "step_accuracy": float(np.mean(truth == labels)),
+    }
+
+
+# --------------------------------------------------------------------------- the grid world node
+
+
+def _libraries(sizes, slip):
+    lib_sizes = {k: sizes[k] for k in LIBRARY_SIZES if k != "slip"}
+    return {k: four_corner_library(slip=slip, **lib_sizes, seed=0, reward_key=k) for k in ("transition", "pair")}
+
+
+def _grid_node(sizes, seed):
+    grid = jnp.asarray(sizes["switch_prob_grid"])
+    method_names = ["filter", "filter_ml_h", "filter_mixed_h", "filter_pair_keys"]
+    method_names += [f"window_{w}" for w in sizes["windows"]] + ["novelty_restart", "pelt_hindsight"]
+    shape = (len(sizes["slips"]), len(sizes["true_switch_probs"]))
+    metrics = np.full(shape + (len(method_names), len(METRICS)), np.nan)
+    sweep = np.full(shape + (grid.size, len(METRICS)), np.nan)
+    ml_h = np.full(shape + (sizes["runs"],), np.nan)
+    log_ev = np.full(shape + (sizes["runs"], grid.size), np.nan)
+    pruned = np.full(shape, np.nan)
+    reference = np.full(shape + (sizes["runs"], 2), np.nan)
+    penalty = np.full(shape, np.nan)
+    key = jax.random.fold_in(jax.random.key(seed), _KEY_TAG)
+    for i, slip in enumerate(sizes["slips"]):
+        libs = _libraries(sizes, slip)
+        lib = libs["transition"]
+        pool = four_corner_suite(NOVEL_POOL, slip, key=jax.random.fold_in(key, _NOVEL_TAG),
+                                 width=sizes["width"], height=sizes["height"])
+        params = jax.tree.map(lambda a, b: jnp.concatenate([jnp.asarray(a), jnp.asarray(b)]), lib.tasks, pool.params)
+        posteriors = {k: NormalGamma(*(jnp.asarray(x) for x in v.posterior)) for k, v in libs.items()}
+        trackers = {k: Tracker.build(v, grid[0], num_runs=NUM_RUNS) for k, v in posteriors.items()}
+        wide = Tracker.build(posteriors["transition"], grid[0], num_runs=REFERENCE_RUNS)
+        localizer = make_localizer(lib)
+        for j, h in enumerate(sizes["true_switch_probs"]):
+            keys = jax.random.split(jax.random.fold_in(key, i * 1000 + j), sizes["runs"])
+            run = jax.vmap(lambda k: _rollout(k, params, jnp.asarray(lib.q_values), h, sizes["novel_share"],
+                                              lib.world, sizes["num_steps"]))
+            truth, pair, outcome, reward = run(keys)
+            keyed = {k: key_index(lib.world, k, pair, outcome) for k in libs}
+            labels, ev, lost = jax.vmap(_filter_labels, (None, 0, 0, None))(trackers["transition"], keyed["transition"], reward, grid)
+            at_h = trackers["pair"].replace(switch_prob=jnp.asarray(h))
+            pair_labels = jax.vmap(_filter_labels, (None, 0, 0, None))(at_h, keyed["pair"], reward, jnp.asarray([h]))[0][:, 0]
+            wide_labels, wide_ev, _ = jax.vmap(_filter_labels, (None, 0, 0, None))(
+                wide, keyed["transition"], reward, jnp.asarray([h]))
+            truth, labels, ev = np.asarray(truth), np.asarray(labels), np.asarray(ev)
+            best = ev.argmax(1)
+            ml_h[i, j], log_ev[i, j], pruned[i, j] = grid[best], ev, float(np.asarray(lost).max())
+            true_slot = int(np.argmin(np.abs(np.log(np.asarray(grid) / h))))
+            reference[i, j, :, 0] = np.abs(np.asarray(wide_ev)[:, 0] - ev[:, true_slot])
+            reference[i, j, :, 1] = np.mean(np.asarray(wide_labels)[:, 0] == labels[:, true_slot], axis=-1)
+            found = {
+                "filter": labels[:, true_slot],
+                "filter_ml_h": labels[np.arange(len(best)), best],
+                "filter_mixed_h": labels[:, -1],
+                "filter_pair_keys": np.asarray(pair_labels),
+            }
+            for w in sizes["windows"]:
+                found[f"window_{w}"] = np.asarray(jax.vmap(_localizer_labels, (None, 0, 0, None))(
+                    localizer, keyed["transition"], reward, w))
+            found["novelty_restart"] = np.asarray(jax.vmap(_localizer_labels, (None, 0, 0, None))(
+                localizer, keyed["transition"], reward, 0))
+            if ruptures is not None:
+                emissions = np.asarray(jax.vmap(_emissions, (None, 0, 0))(trackers["transition"], keyed["transition"], reward))
+                k_np, r_np = np.asarray(keyed["transition"]), np.asarray(reward)
+                tries = [np.stack([_pelt_labels(trackers["transition"], e, k, r, pen)
+                                   for e, k, r in zip(emissions, k_np, r_np)]) for pen in sizes["pelt_penalties"]]
+                accuracy = [np.mean(t == truth) for t in tries]
+                found["pelt_hindsight"], penalty[i, j] = tries[int(np.argmax(accuracy))], sizes["pelt_penalties"][int(np.argmax(accuracy))]
+            for m, name in enumerate(method_names):
+                if name in found:
+                    metrics[i, j, m] = list(_metrics(truth, found[name]).values())
+            for g in range(grid.size):
+                sweep[i, j, g] = list(_metrics(truth, labels[:, g]).values())
+    dims = ("slip", "true_switch_prob")
+    data_vars = {
+        "metric_value": (dims + ("technique", "metric"), metrics),
+        "sweep_value": (dims + ("switch_prob", "metric"), sweep),
+        "ml_switch_prob": (dims + ("run",), ml_h),
+        "log_evidence": (dims + ("run", "switch_prob"), log_ev),
+        "max_pruned_mass": (dims, pruned),
+        "reference_gap": (dims + ("run", "gap"), reference),
+        "pelt_penalty": (dims, penalty),
+    }
+    coords = {"slip": sizes["slips"], "true_switch_prob": sizes["true_switch_probs"], "technique": method_names,
+              "metric": list(METRICS), "switch_prob": np.asarray(grid), "run": np.arange(sizes["runs"]),
+              "gap": ["abs_log_evidence", "label_agreement"]}
+    ds = xr.Dataset(data_vars, coords=coords)
+    value = ds.metric_value.sel(metric="step_accuracy")
+    online = [m for m in method_names if m.startswith("window") or m == "novelty_restart"]
+    steps_off = np.abs(np.log(ds.ml_switch_prob / ds.true_switch_prob)) / np.log(grid[1] / grid[0])
+    gap = ds.reference_gap
+    checks = {
+        "filter_more_accurate_than_every_restarted_localizer": bool(
+            (value.sel(technique="filter") > value.sel(technique=online).max("technique")).all()),
+        "transition_keys_more_accurate_than_pair_keys": bool(
+            (value.sel(technique="filter") > value.sel(technique="filter_pair_keys")).all()),
+        "ml_switch_prob_within_one_grid_step_in_most_runs": bool((steps_off <= 1.01).mean() >= ML_H_SHARE),
+        f"{NUM_RUNS}_runs_agree_with_{REFERENCE_RUNS}": bool(
+            (gap.sel(gap="label_agreement") >= REFERENCE_AGREEMENT).all()),
+    }
+    return make_result("tracking/grid", dict(ds.data_vars), checks, {}, coords=ds.coords)
+
+
+# --------------------------------------------------------------------------- the SBC node
+
+
+def _sbc_quantities(paths, num_tasks: int):
+    steps = paths.shape[-1]
+    switched = switch_points(paths)
+    first = jnp.where(switched.any(-1), jnp.argmax(switched, -1), steps)
+    at = paths[..., jnp.asarray([steps // 4, steps // 2, 3 * steps // 4, steps - 1])]
+    return jnp.concatenate([jnp.stack([switched.sum(-1), first, (paths == num_tasks).sum(-1)], -1), at], -1)
+
+
+def _sbc_library(key, num_tasks=3, num_keys=4):
+    """A small random library of moderately learned tasks, for simulation-based calibration."""
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    shape = (num_tasks, num_keys)
+    return NormalGamma(
+        jax.random.normal(k1, shape),
+        jax.random.uniform(k2, shape, minval=5.0, maxval=20.0),
+        jax.random.uniform(k3, shape, minval=5.0, maxval=20.0),
+        jax.random.uniform(k4, shape, minval=2.0, maxval=10.0),
+    )
+
+
+def _sbc_ranks(key, tracker: Tracker, library: NormalGamma, model: Tracker, num_steps: int, num_draws: int):
+    """Ranks ``[quantity]`` of one simulation of ``model`` (with ``library``) among ``tracker``'s posterior path draws."""
+    key_keys, key_sim, key_draws, key_ties = jax.random.split(key, 4)
+    keys = jax.random.randint(key_keys, (num_steps,), 0, model.num_keys)
+    sim = sample_tracking(key_sim, library, model.novel_prior, keys, model.switch_prob, model.log_init)
+    _, record = forward(tracker, keys, sim.reward)
+    draws = sample_paths(key_draws, tracker, record, num_draws)
+    truth, drawn = _sbc_quantities(sim.task, model.num_tasks), _sbc_quantities(draws, model.num_tasks)
+    ties = jnp.sum(drawn == truth, 0)
+    return jnp.sum(drawn < truth, 0) + jax.random.randint(key_ties, truth.shape, 0, ties + 1)
+
+
+@partial(jax.jit, static_argnames=("num_steps", "num_draws"))
+def _sbc_batch(keys, tracker: Tracker, library: NormalGamma, model: Tracker, num_steps: int, num_draws: int):
+    """:func:`_sbc_ranks` of every simulation key, one compiled program per tracker structure."""
+    return jax.vmap(lambda k: _sbc_ranks(k, tracker, library, model, num_steps, num_draws))(keys)
+
+
+def _sbc_node(sizes, seed):
+    key = jax.random.fold_in(jax.random.key(seed), _SBC_TAG)
+    library = _sbc_library(jax.random.fold_in(key, 0))
+    h, steps = SBC_SWITCH_PROB, sizes["sbc_steps"]
+    exact = Tracker.build(library, h, num_runs=steps)
+    cases = {
+        "exact": exact,
+        "h_times_4": exact.replace(switch_prob=jnp.asarray(4 * h)),
+        "no_novel_task": Tracker.build(library, h, num_runs=0),
+    }
+    sim_keys = jax.random.split(jax.random.fold_in(key, 1), sizes["sbc_sims"])
+    ranks, p_values, passed = [], [], []
+    for tracker in cases.values():
+        r = np.asarray(_sbc_batch(sim_keys, tracker, library, exact, steps, sizes["sbc_draws"]))
+        test = sbc_uniformity_test({q: r[:, i] for i, q in enumerate(SBC_QUANTITIES)}, sizes["sbc_draws"],
+                                   num_bins=SBC_BINS, alpha=SBC_ALPHA)
+        ranks.append(r)
+        p_values.append(test.pvalue)
+        passed.append(test.passed)
+    data_vars = {
+        "rank": (("case", "simulation", "quantity"), np.stack(ranks)),
+        "p_value": (("case", "quantity"), np.stack(p_values)),
+        "passed": (("case",), np.array(passed)),
+    }
+    coords = {"case": list(cases), "simulation": np.arange(sizes["sbc_sims"]), "quantity": list(SBC_QUANTITIES)}
+    checks = {
+        "sbc_ranks_uniform_for_the_exact_filter": bool(passed[0]),
+        "sbc_fails_for_a_filter_with_4h": not passed[1],
+        "sbc_fails_for_a_filter_without_the_novel_task": not passed[2],
+    }
+    settings = {"switch_prob": h, "num_draws": sizes["sbc_draws"], "num_bins": SBC_BINS, "alpha": SBC_ALPHA}
+    return make_result("tracking/sbc", data_vars, checks, settings, coords=coords)
+
+
+# --------------------------------------------------------------------------- the suite
+
+
+def _check_sizes(sizes: dict) -> dict:
+    out = dict(sizes)
+    out["slips"] = [float(x) for x in sizes["slips"]]
+    if not out["slips"] or not all(0 <= x < 1 for x in out["slips"]):
+        raise ValueError(f"slips must be a non-empty list in [0, 1); got {sizes['slips']!r}")
+    for name in ("num_tasks", "width", "height", "runs", "sbc_draws"):
+        out[name] = check_count(name, sizes[name])
+    out["samples_per_pair"] = check_count("samples_per_pair", sizes["samples_per_pair"], 2)
+    out["num_steps"] = check_count("num_steps", sizes["num_steps"], 2)
+    out["sbc_steps"] = check_count("sbc_steps", sizes["sbc_steps"], 4)
+    out["sbc_sims"] = check_count("sbc_sims", sizes["sbc_sims"], 2 * SBC_BINS)
+    out["windows"] = [check_count("windows entry", w) for w in sizes["windows"]]
+    grid = [float(x) for x in sizes["switch_prob_grid"]]
+    if not grid or sorted(set(grid)) != grid or not all(0 < x < 0.5 for x in grid):
+        raise ValueError(f"switch_prob_grid must be increasing values in (0, 0.5); got {sizes['switch_prob_grid']!r}")
+    out["switch_prob_grid"] = grid
+    true = [float(x) for x in sizes["true_switch_probs"]]
+    if not true or not all(grid[0] <= x <= grid[-1] for x in true):
+        raise ValueError(f"true_switch_probs must lie within switch_prob_grid's range; got {sizes['true_switch_probs']!r}")
+    out["true_switch_probs"] = true
+    out["novel_share"] = float(sizes["novel_share"])
+    if not 0 <= out["novel_share"] <= 1:
+        raise ValueError(f"novel_share must lie in [0, 1]; got {sizes['novel_share']!r}")
+    out["pelt_penalties"] = [float(x) for x in sizes["pelt_penalties"]]
+    if not out["pelt_penalties"] or min(out["pelt_penalties"]) <= 0:
+        raise ValueError(f"pelt_penalties must be positive numbers; got {sizes['pelt_penalties']!r}")
+    return out
+
+
+def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.DataTree:
+    """Run the tracking suite (module docstring): the nodes ``grid`` and ``sbc``.
+
+    Parameters
+    ----------
+    profile : {"tiny", "quick", "paper"}
+    seed : int
+        Keys derive from ``fold_in(key(seed), 16)`` (grid world) and ``18`` (SBC).
+    progress : bool
+        Unused: each node is a few jitted calls.
+    **overrides
+        Replace entries of ``SIZES[profile]``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown profile or override, or sizes out of range.
+    """
+    sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
+    check_count("seed", seed, 0)
+    settings = dict(profile=profile, seed=seed, policy="library_greedy", epsilon=EPSILON, num_runs=NUM_RUNS,
+                    novel_pool=NOVEL_POOL, reward_key="transition", ruptures=ruptures is not None, **sizes)
+    nodes = {}
+    for name, node in (("grid", _grid_node(sizes, seed)), ("sbc", _sbc_node(sizes, seed))):
+        node.attrs["settings"] = json.dumps({**settings, **result_settings(node)}, sort_keys=True)
+        nodes[name] = node
+    return xr.DataTree.from_dict(nodes)
+
+
+def plot(result: xr.DataTree) -> dict[str, Figure]:
+    """Metrics per method and slip, the filter against its h, the recovered h, and the SBC ranks, from a (saved) result."""
+    grid, sbc = result["grid"].to_dataset(), result["sbc"].to_dataset()
+    methods = [str(m) for m in grid.technique.values]
+    shown = ("median_delay", "false_switches_per_10k", "step_accuracy")
+    compare = Figure(figsize=(15, 4.2 * grid.sizes["true_switch_prob"]), layout="constrained")
+    rows = compare.subplots(grid.sizes["true_switch_prob"], len(shown), squeeze=False)
+    width = 0.8 / len(methods)
+    for row, h in zip(rows, grid.true_switch_prob.values):
+        for ax, metric in zip(row, shown):
+            for m, method in enumerate(methods):
+                values = grid.metric_value.sel(true_switch_prob=h, technique=method, metric=metric).values
+                ax.bar(np.arange(grid.sizes["slip"]) + m * width, values, width, label=method)
+            ax.set(xticks=np.arange(grid.sizes["slip"]) + 0.4 - width / 2,
+                   xticklabels=[f"slip {s:g}" for s in grid.slip.values],
+                   title=f"{metric.replace('_', ' ')}, true h = {h:g}")
+        row[0].legend(fontsize="small")
+    against_h = Figure(figsize=(12, 4), layout="constrained")
+    for ax, metric in zip(against_h.subplots(1, 3), shown):
+        for s in grid.slip.values:
+            for h in grid.true_switch_prob.values:
+                ax.plot(grid.switch_prob, grid.sweep_value.sel(slip=s, true_switch_prob=h, metric=metric), "o-",
+                        label=f"slip {s:g}, true h {h:g}")
+                ax.axvline(h, color="grey", lw=0.5)
+        ax.set(xscale="log", xlabel="the filter's h", title=metric.replace("_", " "))
+    against_h.axes[0].legend(fontsize="small")
+    recovery = Figure(figsize=(9, 4), layout="constrained")
+    ax, hist = recovery.subplots(1, 2)
+    for s in grid.slip.values:
+        for h in grid.true_switch_prob.values:
+            found = grid.ml_switch_prob.sel(slip=s, true_switch_prob=h).values
+            ax.plot(np.full(found.shape, h) * np.exp(0.05 * np.arange(found.size)), found, "o", label=f"slip {s:g}")
+    ax.plot(grid.switch_prob, grid.switch_prob, color="grey", lw=0.8)
+    ax.set(xscale="log", yscale="log", xlabel="true h", ylabel="maximum-likelihood h", title="h recovered from the data")
+    draws = int(result_settings(sbc)["num_draws"])
+    for case in sbc.case.values:
+        hist.hist(sbc["rank"].sel(case=case).values.ravel(), bins=SBC_BINS, range=(0, draws + 1),
+                  histtype="step", label=str(case), density=True)
+    hist.set(xlabel="rank among posterior draws (all quantities)", title="SBC of the task path")
+    hist.legend(fontsize="small")
+    return {"methods": compare, "against_h": against_h, "recovery_and_sbc": recovery}
+
+
+def describe(result: xr.DataTree) -> str:
+    """A short paragraph of what the numbers show."""
+    grid, sbc = result["grid"].to_dataset(), result["sbc"].to_dataset()
+    s = result_settings(grid)
+    value = grid.metric_value
+    parts = []
+    for method in ("filter", "novelty_restart", f"window_{s['windows'][0]}", "pelt_hindsight", "filter_pair_keys"):
+        one = value.sel(technique=method)
+        parts.append(
+            f"{method}: median delay {float(one.sel(metric='median_delay').median()):.0f} steps, "
+            f"{float(one.sel(metric='false_switches_per_10k').median()):.1f} false switches per 10,000 steps, "
+            f"step accuracy {float(one.sel(metric='step_accuracy').median()):.0%}"
+        )
+    ratio = np.exp(np.abs(np.log(grid.ml_switch_prob / grid.true_switch_prob)))
+    return (
+        f"<p>{s['runs']} runs of {s['num_steps']:,} steps per slip ({', '.join(f'{x:g}' for x in s['slips'])}) and "
+        f"true switch probability ({', '.join(f'{x:g}' for x in s['true_switch_probs'])}); medians over the "
+        "settings: " + "; ".join(parts) + ". "
+        f"The maximum-likelihood h is within a factor 2 of the truth in {float((ratio <= 2).mean()):.0%} of runs, "
+        f"within a factor 3.4 (one grid step) in {float((ratio <= 3.4).mean()):.0%}. Keeping {NUM_RUNS} novel runs "
+        f"dropped at most {float(grid.max_pruned_mass.max()):.1e} of the posterior mass in one step; against "
+        f"{REFERENCE_RUNS} runs it labels {float(grid.reference_gap.sel(gap='label_agreement').min()):.1%} of steps "
+        f"alike at least, and its log evidence differs by at most "
+        f"{float(grid.reference_gap.sel(gap='abs_log_evidence').max()):.2g} nats. SBC on the model's own "
+        f"simulations: {', '.join(f'{c} {'uniform' if p else 'rejected'}' for c, p in zip(sbc.case.values, sbc.passed.values))} "
+        "(the last two are negative controls that must be rejected).</p>"
+    )
