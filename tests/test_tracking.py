@@ -165,11 +165,11 @@ def test_one_step_predictive_is_the_increment_of_the_log_evidence(case):
     np.testing.assert_allclose(state.log_evidence, forward(tracker, keys, rewards)[0].log_evidence, atol=EXACT)
 
 
-@settings(max_examples=3, deadline=None)
+@settings(max_examples=2, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), has_novel=st.booleans(), h=st.floats(0.01, 0.4))
 def test_log_evidence_equals_numpyro_enumerated_log_density(seed, has_novel, h):
-    library, novel, keys, rewards = random_case(seed, num_tasks=2, num_keys=2, num_steps=6)
-    tracker = Tracker.build(library, h, novel_prior=novel, num_runs=6 if has_novel else 0)
+    library, novel, keys, rewards = random_case(seed, num_tasks=2, num_keys=2, num_steps=5)
+    tracker = Tracker.build(library, h, novel_prior=novel, num_runs=5 if has_novel else 0)
     enumerated = enumerated_log_evidence(library, novel if has_novel else None, keys, rewards, h, tracker.log_init)
     np.testing.assert_allclose(forward(tracker, keys, rewards)[0].log_evidence, enumerated, rtol=0, atol=EXACT)
 

@@ -1,4 +1,9 @@
-"""The tracking suite and figure at the tiny profile, and the Gym env's task switch via reset options."""
+"""The tracking suite and figure at the tiny profile, and the Gym env's task switch via reset options.
+
+The suite and the figure compile a dozen programs (rollouts, filters over an h
+grid, restarted localizers, SBC): minutes on a loaded 2-core machine, so they
+run with ``-m slow``.
+"""
 
 import jax
 import numpy as np
@@ -17,6 +22,7 @@ def result():
     return tracking.run("tiny", seed=0, progress=False)
 
 
+@pytest.mark.slow
 def test_tracking_suite_reports_every_method_at_every_slip_and_its_sbc_controls_fail(result):
     grid, sbc = result["grid"].to_dataset(), result["sbc"].to_dataset()
     assert {"filter", "novelty_restart", "window_100", "pelt_hindsight", "filter_pair_keys"} <= set(
@@ -38,6 +44,7 @@ def test_tracking_suite_rejects_bad_sizes():
         tracking.run("tiny", slips=[1.5])
 
 
+@pytest.mark.slow
 def test_fig_tracking_saves_its_variables_and_claims(tmp_path):
     nc = fig_tracking.compute("tiny", 0, tmp_path)
     png = fig_tracking.plot(nc, tmp_path)

@@ -87,7 +87,7 @@ try:
 except ImportError:  # an optional extra: the hindsight baseline is left out
     ruptures = None
 
-__all__ = ["METRICS", "NOVEL_POOL", "SIZES", "TITLE", "describe", "plot", "run", "switch_schedule", "switching_rollout"]
+__all__ = ["METRICS", "NOVEL_POOL", "NUM_RUNS", "SIZES", "TITLE", "describe", "plot", "run", "switch_schedule", "switching_rollout"]
 
 TITLE = "Tasks that change without warning: the tracking filter against restarted localizers and hindsight changepoints"
 
@@ -408,14 +408,18 @@ def _grid_node(sizes, seed):
     ds = xr.Dataset(data_vars, coords=coords)
     value = ds.metric_value.sel(metric="step_accuracy")
     online = [m for m in method_names if m.startswith("window") or m == "novelty_restart"]
-    steps_off = np.abs(np.log(ds.ml_switch_prob / ds.true_switch_prob)) / np.log(grid[1] / grid[0])
+    # Grid steps between the recovered h and the grid point nearest the truth (the grid's ratios vary).
+    log_grid = np.log(np.asarray(grid))
+    nearest = np.abs(np.log(ds.true_switch_prob.values)[:, None] - log_grid).argmin(-1)
+    found = np.abs(np.log(ds.ml_switch_prob.values)[..., None] - log_grid).argmin(-1)
+    steps_off = np.abs(found - nearest[None, :, None])
     gap = ds.reference_gap
     checks = {
         "filter_more_accurate_than_every_restarted_localizer": bool(
             (value.sel(technique="filter") > value.sel(technique=online).max("technique")).all()),
         "transition_keys_more_accurate_than_pair_keys": bool(
             (value.sel(technique="filter") > value.sel(technique="filter_pair_keys")).all()),
-        "ml_switch_prob_within_one_grid_step_in_most_runs": bool((steps_off <= 1.01).mean() >= ML_H_SHARE),
+        "ml_switch_prob_within_one_grid_step_in_most_runs": bool((steps_off <= 1).mean() >= ML_H_SHARE),
         f"{NUM_RUNS}_runs_agree_with_{REFERENCE_RUNS}": bool(
             (gap.sel(gap="label_agreement") >= REFERENCE_AGREEMENT).all()),
     }

@@ -169,11 +169,11 @@ class TrackerState(NamedTuple):
         ``[R]`` the step (0-based) at which each slot's run entered the novel
         task, -1 for an empty slot.
     run_stats : RewardStats
-        ``[R, P]`` each run's reward statistics per key, valid where
+        ``[P, R]`` (key-major, so one reward writes one row) each run's reward statistics per key, valid where
         ``stats_entry == run_entry`` (else the run has no rewards there): a
         new run in a slot needs no ``O(P)`` reset.
     stats_entry : int array
-        ``[R, P]`` the ``run_entry`` of the run that last wrote each entry.
+        ``[P, R]`` the ``run_entry`` of the run that last wrote each entry.
     log_evidence : array
         :math:`\log p(r_{1:t}) = \sum_{u \le t} \log p(r_u \mid r_{<u})`.
     num_steps : int array
@@ -386,12 +386,12 @@ class Tracker:
         """The state before any reward; its next prediction is the initial law :math:`\\pi`."""
         dtype = self.tables.loc.dtype
         runs, keys = self.num_runs, self.num_keys
-        zeros = jnp.zeros((runs, keys), dtype)
+        zeros = jnp.zeros((keys, runs), dtype)
         return TrackerState(
             log_prob=jnp.concatenate([self.log_init[: self.num_tasks], jnp.full(runs, -jnp.inf, dtype)]),
             run_entry=jnp.full(runs, -1, jnp.int32),
             run_stats=RewardStats(zeros, zeros, zeros),
-            stats_entry=jnp.full((runs, keys), -1, jnp.int32),
+            stats_entry=jnp.full((keys, runs), -1, jnp.int32),
             log_evidence=jnp.zeros((), dtype),
             num_steps=jnp.zeros((), jnp.int32),
         )
@@ -410,8 +410,8 @@ class Tracker:
         return pred_lib, pred_runs, pred_new
 
     def _run_stats_at(self, state: TrackerState, key, run_entry) -> RewardStats:
-        valid = state.stats_entry[:, key] == run_entry
-        return RewardStats(*(jnp.where(valid, x[:, key], 0.0) for x in state.run_stats))
+        valid = state.stats_entry[key] == run_entry
+        return RewardStats(*(jnp.where(valid, x[key], 0.0) for x in state.run_stats))
 
     def step(self, state: TrackerState, key, reward) -> tuple[TrackerState, TrackerInfo]:
         r"""One reward at flat ``key``: the forward recursion (module docstring), with what it saw.
@@ -465,8 +465,8 @@ class Tracker:
         run_stats, stats_entry = state.run_stats, state.stats_entry
         if self.num_runs > 0:
             new = add_reward(self._run_stats_at(state, key, run_entry), reward)
-            run_stats = RewardStats(*(x.at[:, key].set(v) for x, v in zip(run_stats, new)))
-            stats_entry = stats_entry.at[:, key].set(run_entry)
+            run_stats = RewardStats(*(x.at[key].set(v) for x, v in zip(run_stats, new)))
+            stats_entry = stats_entry.at[key].set(run_entry)
         return TrackerState(
             log_prob=log_prob,
             run_entry=run_entry,
