@@ -74,6 +74,7 @@ SUITES = (
     SuiteEntry("similarity", "btlt_ppl.validation.similarity"),
     SuiteEntry("novelty", "btlt_ppl.validation.novelty"),
     SuiteEntry("transfer", "btlt_ppl.validation.transfer"),
+    SuiteEntry("tracking", "btlt_ppl.validation.tracking"),
 )
 
 
