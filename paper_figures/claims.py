@@ -35,6 +35,7 @@ FIGURES = (
     "fig_statistic",
     "fig_dendrogram",
     "fig_transfer",
+    "fig_tracking",
 )
 
 

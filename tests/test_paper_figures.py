@@ -27,6 +27,7 @@ EXPECTED = {
     "fig_statistic": ("final_correct", "final_p_true", "localization_step", "one_reward_p_task"),
     "fig_dendrogram": ("fc_linkage", "tc_linkage", "tc_label", "tc_ari"),
     "fig_transfer": ("learning_curve", "margin_over_scratch", "margin_se"),
+    "fig_tracking": ("p_filtered", "p_smoothed", "true_task"),
 }
 COMMITTED = Path(claims.__file__).parent
 
