@@ -52,7 +52,7 @@ from btlt_ppl.inference.task_posterior import (
     with_novel_prior,
 )
 
-__all__ = ["METHODS", "Localizer", "LocalizerState"]
+__all__ = ["METHODS", "Localizer", "LocalizerState", "RunningCompensation"]
 
 #: Methods that give task probabilities (MSE gives only an argmin).
 METHODS = ("btlt", "trivial_bayes", "generative")
@@ -82,6 +82,9 @@ class LocalizerState(NamedTuple):
         Scalar :func:`novel_log_likelihood` of the novel task :math:`T_{n+1}`.
     num_steps : int array
         Rewards seen so far.
+    compensation : RunningCompensation
+        Kahan's compensation of each floating-point sum (all 0 when the
+        localizer is built with ``compensated=False``).
     """
 
     stats: RewardStats
@@ -92,6 +95,44 @@ class LocalizerState(NamedTuple):
     num_exceed: jnp.ndarray
     log_lik_novel: jnp.ndarray
     num_steps: jnp.ndarray
+    compensation: RunningCompensation
+
+
+def _kahan_add(total, compensation, value):
+    r"""Add :math:`x` to a Kahan sum :math:`(s, c)`, :math:`c` the amount :math:`s` holds beyond the exact sum.
+
+    .. math::
+
+        y = x \ominus c, \quad t = s \oplus y, \quad
+        c' = (t \ominus s) \ominus y, \quad s' = t.
+
+    The error after :math:`N` additions is at most
+    :math:`2\epsilon|S| + O(N\epsilon^2)\sum_j|x_j|` (Higham, *Accuracy and
+    Stability of Numerical Algorithms*, section 4.3), against
+    :math:`O(N\epsilon)\sum_j|x_j|` for the plain running sum.
+    """
+    addend = value - compensation
+    new_total = total + addend
+    return new_total, (new_total - total) - addend
+
+
+class RunningCompensation(NamedTuple):
+    r"""Kahan compensation of the localizer's floating-point running sums, each shaped like its sum.
+
+    Parameters
+    ----------
+    btlt, trivial, generative, sq_dist : array
+        ``[n_tasks]``, for ``log_lik_btlt``, ``log_lik_trivial``,
+        ``log_lik_generative`` and ``sq_dist_mse``.
+    novel : array
+        Scalar, for ``log_lik_novel``.
+    """
+
+    btlt: jnp.ndarray
+    trivial: jnp.ndarray
+    generative: jnp.ndarray
+    sq_dist: jnp.ndarray
+    novel: jnp.ndarray
 
 
 class _PairTerms(NamedTuple):
@@ -102,7 +143,7 @@ class _PairTerms(NamedTuple):
     novel: jnp.ndarray
 
 
-_STATIC_FIELDS = ("statistic", "correction")
+_STATIC_FIELDS = ("statistic", "correction", "compensated")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,9 +159,12 @@ class Localizer:
 
     Removing and re-adding terms accumulates rounding error of order
     :math:`\epsilon \cdot` (number of updates) :math:`\cdot` (the size of a
-    term). In float64 this stays orders of magnitude below 1e-9 relative to the
-    sums over thousands of steps (tested); in float32 long runs should call
-    :meth:`recompute` now and then.
+    term) in a plain running sum. In float64 this stays orders of magnitude
+    below 1e-9 relative to the sums over thousands of steps (tested). With
+    ``compensated=True`` (the default below float64) each sum is a Kahan sum
+    of the differences :math:`t_{\mathrm{new}} - t_{\mathrm{old}}`, so the
+    error of the accumulation stays :math:`2\epsilon|S| + O(N\epsilon^2)\sum|x|`
+    instead of growing with the number of updates :math:`N`.
 
     Multiplicity corrections (``correction`` of :meth:`build`): the running
     count needs one fixed level, so ``"bonferroni"`` and ``"holm"`` count
@@ -171,6 +215,8 @@ class Localizer:
         What BTLT, :math:`T_{n+1}` and the novelty test score (static).
     correction : {"none", "bonferroni", "holm"}
         The running novelty test (static).
+    compensated : bool
+        Whether the running sums are Kahan sums (static).
     """
 
     tables: LibraryTables
@@ -185,6 +231,7 @@ class Localizer:
     pair_level: jnp.ndarray
     statistic: str = "sample_mean"
     correction: str = "none"
+    compensated: bool = False
 
     @classmethod
     def build(
@@ -200,6 +247,7 @@ class Localizer:
         prior_novel=None,
         novel_prior=None,
         statistic="sample_mean",
+        compensated=None,
     ) -> Localizer:
         r"""Check the arguments and precompute the library tables.
 
@@ -234,6 +282,10 @@ class Localizer:
             :func:`novel_task_prior` of ``library``.
         statistic : {"sample_mean", "posterior_mean"}
             What is scored (module docstring); the sample mean by default.
+        compensated : bool, optional
+            Keep the running sums as Kahan sums (class docstring); default
+            True below float64 and False in float64, where the plain sums
+            already agree with :meth:`recompute` to about 1e-9.
 
         Raises
         ------
@@ -242,6 +294,8 @@ class Localizer:
             ``log_prior``, ``confidence`` or ``prior_novel`` outside (0, 1), an
             unknown ``correction`` or ``statistic``, or a threshold or
             ``num_comparisons`` that is not an integer >= 1.
+        TypeError
+            When ``compensated`` is not a bool or None.
         """
         shape = check_library(library, need_variance=True)
         target_prior.validate()
@@ -254,11 +308,15 @@ class Localizer:
         check_correction(correction)
         check_statistic(statistic, target_prior)
         check_prior_novel(prior_novel)
+        if compensated is not None and not isinstance(compensated, bool):
+            raise TypeError(f"compensated must be a bool or None; got {compensated!r}")
         num_tasks, num_pairs = shape[0], math.prod(shape[1:])
         if num_comparisons is None:
             num_comparisons = num_pairs
         check_count("num_comparisons", num_comparisons)
         dtype = jnp.result_type(float, *library)
+        if compensated is None:
+            compensated = jnp.finfo(dtype).bits < 64
         if log_prior is None:
             log_prior = jnp.zeros(num_tasks, dtype)
         check_log_prior(log_prior, num_tasks)
@@ -292,6 +350,7 @@ class Localizer:
             pair_level=jnp.asarray((1 - confidence) / num_comparisons if corrected else 0.0, dtype),
             statistic=statistic,
             correction=correction,
+            compensated=compensated,
         )
 
     def replace(self, **changes) -> Localizer:
@@ -343,6 +402,7 @@ class Localizer:
             num_exceed=jnp.zeros(self.num_tasks, jnp.int32),
             log_lik_novel=jnp.zeros((), dtype),
             num_steps=jnp.zeros((), jnp.int32),
+            compensation=RunningCompensation(zeros, zeros, zeros, zeros, jnp.zeros((), dtype)),
         )
 
     def update(self, state: LocalizerState, pair, reward) -> LocalizerState:
@@ -365,20 +425,40 @@ class Localizer:
         row = LibraryTables(*(x[pair] for x in self.tables))
         prior = NormalGamma(*(x[pair] for x in self.target_prior))
         novel = NormalGamma(*(x[pair] for x in self.novel_prior))
-        old_stats = RewardStats(*(x[pair] for x in state.stats))
+        # The barrier materialises the key's old statistics before the
+        # in-place write below: without it XLA re-reads them from the [P]
+        # buffers inside several fusions and copies those buffers every step
+        # to keep the old values alive, which costs O(P) per reward.
+        old_stats = jax.lax.optimization_barrier(RewardStats(*(x[pair] for x in state.stats)))
         new_stats = add_reward(old_stats, reward)
         old = self._terms(row, prior, novel, old_stats)
         new = self._terms(row, prior, novel, new_stats)
+        comp = state.compensation
+        btlt, comp_btlt = self._accumulate(state.log_lik_btlt, comp.btlt, new.btlt, old.btlt)
+        trivial, comp_trivial = self._accumulate(state.log_lik_trivial, comp.trivial, new.trivial, old.trivial)
+        sq_dist, comp_sq_dist = self._accumulate(state.sq_dist_mse, comp.sq_dist, new.sq_dist, old.sq_dist)
+        novel_sum, comp_novel = self._accumulate(state.log_lik_novel, comp.novel, new.novel, old.novel)
+        increment = generative_increment(row, old_stats, reward)
+        if self.compensated:
+            generative, comp_generative = _kahan_add(state.log_lik_generative, comp.generative, increment)
+        else:
+            generative, comp_generative = state.log_lik_generative + increment, comp.generative
         return LocalizerState(
             stats=RewardStats(*(x.at[pair].set(v) for x, v in zip(state.stats, new_stats))),
-            log_lik_btlt=state.log_lik_btlt + (new.btlt - old.btlt),
-            log_lik_trivial=state.log_lik_trivial + (new.trivial - old.trivial),
-            log_lik_generative=state.log_lik_generative + generative_increment(row, old_stats, reward),
-            sq_dist_mse=state.sq_dist_mse + (new.sq_dist - old.sq_dist),
+            log_lik_btlt=btlt,
+            log_lik_trivial=trivial,
+            log_lik_generative=generative,
+            sq_dist_mse=sq_dist,
             num_exceed=state.num_exceed + (new.exceed - old.exceed),
-            log_lik_novel=state.log_lik_novel + (new.novel - old.novel),
+            log_lik_novel=novel_sum,
             num_steps=state.num_steps + 1,
+            compensation=RunningCompensation(comp_btlt, comp_trivial, comp_generative, comp_sq_dist, comp_novel),
         )
+
+    def _accumulate(self, total, compensation, new, old):
+        if not self.compensated:
+            return total + (new - old), compensation
+        return _kahan_add(total, compensation, new - old)
 
     def recompute(self, state: LocalizerState) -> LocalizerState:
         """Every sum recomputed from ``state.stats`` over all pairs, ``O(n_tasks P)``."""
@@ -393,6 +473,7 @@ class Localizer:
             sq_dist_mse=sq_dist,
             num_exceed=exceed,
             log_lik_novel=novel,
+            compensation=jax.tree.map(jnp.zeros_like, state.compensation),
         )
 
     def _log_likelihood(self, state: LocalizerState, method: str):
