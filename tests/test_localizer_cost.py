@@ -1,0 +1,165 @@
+"""The anytime update touches one key per reward (O(n_tasks)) and its float32 sums do not drift."""
+
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from btlt_ppl import NormalGamma
+from btlt_ppl.inference import Localizer, across_library_prior
+
+# More keys than any other size, so a [keys]- or [keys, tasks]-sized value is
+# recognised by its size alone.
+NUM_TASKS, NUM_KEYS = 3, 257
+SUMS = ("log_lik_btlt", "log_lik_trivial", "log_lik_generative", "sq_dist_mse", "log_lik_novel")
+# Primitives that may read or write a key-sized array: a one-element gather
+# or scatter at the reward's key.
+ONE_KEY_PRIMITIVES = {"dynamic_slice", "dynamic_update_slice", "gather", "scatter"}
+
+
+def make_library(dtype, num_tasks=NUM_TASKS, num_keys=NUM_KEYS, seed=0):
+    rng = np.random.default_rng(seed)
+    shape = (num_tasks, num_keys)
+    library = NormalGamma(
+        theta=rng.normal(0, 1, shape),
+        tau=rng.uniform(50, 500, shape),
+        alpha=rng.uniform(25, 250, shape),
+        beta=rng.uniform(10, 200, shape),
+    )
+    return NormalGamma(*(jnp.asarray(x, dtype) for x in library))
+
+
+def key_sized_ops(jaxpr, size):
+    """Names of the equations, at any depth, that read or write an array of ``size`` or more elements."""
+    found = []
+    for eqn in jaxpr.eqns:
+        subs = [v for v in eqn.params.values() if hasattr(v, "jaxpr") or hasattr(v, "eqns")]
+        for sub in subs:
+            found += key_sized_ops(sub.jaxpr if hasattr(sub, "jaxpr") else sub, size)
+        if subs:
+            continue
+        avals = [v.aval for v in (*eqn.invars, *eqn.outvars) if hasattr(v, "aval")]
+        if any(getattr(a, "size", 0) >= size for a in avals):
+            found.append(eqn.primitive.name)
+    return found
+
+
+def scan_body_copies(step_fn, localizer, size):
+    """The ``copy`` instructions of ``size``-element buffers in the compiled scan of ``step_fn``."""
+    pairs = jnp.zeros(16, jnp.int32)
+    rewards = jnp.zeros(16, localizer.tables.theta.dtype)
+
+    def run(pairs, rewards):
+        return jax.lax.scan(lambda s, x: (step_fn(s, *x), None), localizer.init(), (pairs, rewards))[0]
+
+    hlo = jax.jit(run).lower(pairs, rewards).compile().as_text()
+    body = re.search(r"while\(.*body=%?([\w.\-]+)", hlo).group(1)
+    computation = re.search(rf"^%?{re.escape(body)} .*?^}}", hlo, re.S | re.M).group(0)
+    return re.findall(rf"= \w+\[{size}\]\{{0\}} copy\(", computation)
+
+
+@pytest.fixture(scope="module")
+def localizer32():
+    library = make_library(jnp.float32)
+    return Localizer.build(library, across_library_prior(library))
+
+
+def test_update_reads_and_writes_only_the_rewards_key(localizer32):
+    state = localizer32.init()
+    jaxpr = jax.make_jaxpr(localizer32.update)(state, jnp.int32(5), jnp.float32(0.5)).jaxpr
+    ops = key_sized_ops(jaxpr, NUM_KEYS)
+    assert ops and set(ops) <= ONE_KEY_PRIMITIVES, ops
+
+
+def test_the_jaxpr_check_catches_a_masked_update_over_all_keys(localizer32):
+    # Planted: the statistics updated by a mask over every key, the O(P) way.
+    def masked(state, pair, reward):
+        hit = jnp.arange(localizer32.num_pairs) == pair
+        count = state.stats.count + hit
+        return state._replace(stats=state.stats._replace(count=count), num_steps=jnp.sum(count))
+
+    jaxpr = jax.make_jaxpr(masked)(localizer32.init(), jnp.int32(5), jnp.float32(0.5)).jaxpr
+    assert not set(key_sized_ops(jaxpr, NUM_KEYS)) <= ONE_KEY_PRIMITIVES
+
+
+def test_compiled_scan_of_update_copies_no_key_sized_buffer(localizer32):
+    assert scan_body_copies(localizer32.update, localizer32, NUM_KEYS) == []
+
+
+def test_the_copy_check_catches_a_step_that_keeps_the_old_statistics_alive(localizer32):
+    # Planted: reading the old buffer after the in-place write forces XLA to copy it.
+    def step(state, pair, reward):
+        new = localizer32.update(state, pair, reward)
+        return new._replace(log_lik_novel=new.log_lik_novel + state.stats.mean[(pair + 1) % NUM_KEYS])
+
+    assert scan_body_copies(step, localizer32, NUM_KEYS)
+
+
+@pytest.fixture(scope="module")
+def localizer64():
+    library = make_library(jnp.float64)
+    return Localizer.build(library, across_library_prior(library))
+
+
+def test_compensation_is_on_below_float64_and_off_in_float64(localizer32, localizer64):
+    assert localizer32.compensated and not localizer64.compensated
+    library = make_library(jnp.float64)
+    with pytest.raises(TypeError, match="compensated must be a bool"):
+        Localizer.build(library, across_library_prior(library), compensated="yes")
+
+
+def run_updates(localizer, pairs, rewards):
+    def body(state, x):
+        return localizer.update(state, *x), None
+
+    return jax.jit(lambda p, r: jax.lax.scan(body, localizer.init(), (p, r))[0])(pairs, rewards)
+
+
+@pytest.fixture(scope="module")
+def drift(localizer32, localizer64):
+    """Anytime float32 sums after 10,000 updates, with and without compensation, and their float64 recompute."""
+    key_pair, key_reward = jax.random.split(jax.random.key(7))
+    pairs = jax.random.randint(key_pair, (10_000,), 0, NUM_KEYS)
+    rewards = jax.random.normal(key_reward, (10_000,), jnp.float32)
+    states = {
+        compensated: run_updates(localizer32.replace(compensated=compensated), pairs, rewards)
+        for compensated in (True, False)
+    }
+    np.testing.assert_array_equal(states[True].stats.mean, states[False].stats.mean)
+    # The reference: float64 sums of float64 terms (the same library, from
+    # the same float64 numbers) of the float32 statistics both runs share.
+    stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), states[True].stats)
+    reference = localizer64.recompute(localizer64.init()._replace(stats=stats64))
+    return states, reference
+
+
+@pytest.mark.parametrize("field", SUMS)
+def test_compensated_float32_sums_stay_within_a_few_ulps_of_the_exact_sum(drift, field):
+    states, reference = drift
+    exact = np.asarray(getattr(reference, field))
+    error = np.abs(np.asarray(getattr(states[True], field), np.float64) - exact)
+    # Kahan's bound 2 eps |S| (eps = 2**-24, float32's unit roundoff) plus
+    # the float32 evaluation of the final terms, a few eps of each term's
+    # size; 8 eps |S| leaves room for the latter. The plain running sum
+    # exceeds it (next test): its error grows with the number of updates.
+    bound = 8 * 2.0**-24 * np.maximum(np.abs(exact), 1.0)
+    assert np.all(error <= bound), (error, bound)
+
+
+def test_plain_float32_sums_drift_past_that_bound(drift):
+    # The planted variant: the uncompensated running sum of the same updates.
+    states, reference = drift
+    exact = np.asarray(reference.log_lik_btlt)
+    error = np.abs(np.asarray(states[False].log_lik_btlt, np.float64) - exact)
+    assert np.any(error > 8 * 2.0**-24 * np.abs(exact))
+
+
+def test_float64_compensation_stays_zero(localizer64):
+    # compensated=False (the float64 default) leaves the running sums plain.
+    localizer = localizer64
+    pairs = jax.random.randint(jax.random.key(0), (200,), 0, NUM_KEYS)
+    rewards = jax.random.normal(jax.random.key(1), (200,), jnp.float64)
+    state = run_updates(localizer, pairs, rewards)
+    assert all(np.all(np.asarray(c) == 0) for c in state.compensation)
