@@ -38,6 +38,8 @@ from btlt_ppl.inference.priors import across_library_prior
 
 __all__ = [
     "POLICIES",
+    "RECORDS",
+    "FinalRecord",
     "StepRecord",
     "localization_scan",
     "make_localizer",
@@ -47,6 +49,8 @@ __all__ = [
 
 POLICIES = ("random", "task_switching")
 METHODS = ("btlt", "trivial_bayes", "generative", "mse")
+#: What a rollout records: every step, every ``record_every``-th step, or the end only.
+RECORDS = ("full", "thinned", "final")
 
 
 class StepRecord(NamedTuple):
@@ -67,6 +71,47 @@ class StepRecord(NamedTuple):
     probs_generative: jnp.ndarray
     mse_best: jnp.ndarray
     novel: jnp.ndarray
+
+
+class FinalRecord(NamedTuple):
+    """What ``record="final"`` keeps: the last step's record and when each method's answer settled.
+
+    ``settle_step`` is ``[4]``, in the order of ``METHODS`` (BTLT, Trivial
+    Bayes, generative, MSE): the first step (1-based) from which the
+    method's most probable task (MSE's argmin) equals its final one, so it
+    equals ``validation.kit.settle_step(best == target)`` wherever the final
+    answer is the target.
+    """
+
+    final: StepRecord
+    settle_step: jnp.ndarray
+
+
+def _best_tasks(localizer: Localizer, state: LocalizerState):
+    return jnp.stack([localizer.best_task(state, method) for method in METHODS]).astype(jnp.int32)
+
+
+def _check_record(record, record_every, num_steps) -> None:
+    """Raise unless ``record`` is one of :data:`RECORDS` and ``record_every`` divides ``num_steps``.
+
+    Raises
+    ------
+    ValueError
+        On an unknown ``record``, or for ``"thinned"`` a ``record_every`` that
+        is not an integer in ``[1, num_steps]`` dividing ``num_steps``.
+    """
+    if record not in RECORDS:
+        raise ValueError(f"record must be one of {RECORDS}; got {record!r}")
+    if record == "thinned" and (
+        isinstance(record_every, bool)
+        or not isinstance(record_every, (int, np.integer))
+        or not 1 <= record_every <= num_steps
+        or num_steps % record_every
+    ):
+        raise ValueError(
+            f"record_every must be an integer in [1, {num_steps}] that divides num_steps={num_steps}; "
+            f"got {record_every!r}"
+        )
 
 
 def make_localizer(
@@ -125,7 +170,9 @@ def localization_scan(
     policy: str = "random",
     epsilon=0.1,
     reward_key: str = "pair",
-) -> StepRecord:
+    record: str = "full",
+    record_every: int = 1,
+) -> StepRecord | FinalRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
     ``policy="random"`` draws actions uniformly; ``"task_switching"`` acts
@@ -134,11 +181,24 @@ def localization_scan(
     keying of ``localizer``'s library. Keys per step:
     ``key_reset`` for the first start, then per step
     ``key_action, key_step = split(key_t)``.
+
+    ``record`` (:data:`RECORDS`, static) chooses what is kept: ``"full"`` a
+    :class:`StepRecord` per step; ``"thinned"`` one for every
+    ``record_every``-th step (steps ``k, 2k, ...``, each with that step's
+    pair, reward and posteriors); ``"final"`` a :class:`FinalRecord`. The
+    world, the keys and the localizer's state are the same in all three, so
+    the recorded steps agree bit for bit.
+
+    Raises
+    ------
+    ValueError
+        On a bad ``record`` or ``record_every`` (:func:`_check_record`).
     """
+    _check_record(record, record_every, num_steps)
     key_reset, key_steps = jax.random.split(key)
     obs, env_state = world.reset(key_reset, params)
 
-    def body(carry, key_t):
+    def step(carry, key_t):
         obs, env_state, loc_state = carry
         key_action, key_step = jax.random.split(key_t)
         if policy == "random":
@@ -152,19 +212,57 @@ def localization_scan(
         pair = obs * NUM_ACTIONS + action
         outcome = info["outcome"]
         loc_state = localizer.update(loc_state, key_index(world, reward_key, pair, outcome), reward)
-        return (next_obs, env_state, loc_state), _record(
-            localizer, loc_state, pair, outcome, reward, done
-        )
+        return (next_obs, env_state, loc_state), (pair, outcome, reward, done)
+
+    def recorded_step(carry, key_t):
+        carry, (pair, outcome, reward, done) = step(carry, key_t)
+        return carry, _record(localizer, carry[2], pair, outcome, reward, done)
 
     keys = jax.random.split(key_steps, num_steps)
-    _, records = jax.lax.scan(body, (obs, env_state, localizer.init()), keys)
-    return records
+    carry = (obs, env_state, localizer.init())
+    if record == "full":
+        return jax.lax.scan(recorded_step, carry, keys)[1]
+    if record == "thinned":
+
+        def block(carry, block_keys):
+            carry, _ = jax.lax.scan(lambda c, k: (step(c, k)[0], None), carry, block_keys[:-1])
+            return recorded_step(carry, block_keys[-1])
+
+        blocks = keys.reshape(num_steps // record_every, record_every, *keys.shape[1:])
+        return jax.lax.scan(block, carry, blocks)[1]
+
+    def settling_step(carry_settle, xs):
+        carry, best, since = carry_settle
+        key_t, t = xs
+        carry, _ = step(carry, key_t)
+        new_best = _best_tasks(localizer, carry[2])
+        since = jnp.where(new_best == best, since, t)
+        return (carry, new_best, since), None
+
+    best = jnp.full(len(METHODS), -1, jnp.int32)
+    since = jnp.ones(len(METHODS), jnp.int32)
+    steps = jnp.arange(1, num_steps + 1, dtype=jnp.int32)
+    (carry, best, since), _ = jax.lax.scan(settling_step, (carry, best, since), (keys[:-1], steps[:-1]))
+    # The last step is taken apart so that its record is the full one.
+    carry, final = recorded_step(carry, keys[-1])
+    since = jnp.where(_best_tasks(localizer, carry[2]) == best, since, num_steps)
+    return FinalRecord(final=final, settle_step=since)
 
 
-@partial(jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key"))
-def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key):
+@partial(
+    jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key", "record", "record_every")
+)
+def _batched_scan(
+    keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, record, record_every
+):
     run = partial(
-        localization_scan, world=world, num_steps=num_steps, policy=policy, reward_key=reward_key
+        localization_scan,
+        world=world,
+        num_steps=num_steps,
+        policy=policy,
+        reward_key=reward_key,
+        record=record,
+        record_every=record_every,
     )
     return jax.vmap(
         lambda key: run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon)
@@ -231,6 +329,8 @@ def run_localization(
     novelty_min_samples: int = 7,
     statistic: str = "sample_mean",
     reward_key: str | None = None,
+    record: str = "full",
+    record_every: int = 1,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
 
@@ -260,6 +360,11 @@ def run_localization(
         be the library's (build it with
         :func:`~btlt_ppl.learning.library.build_library`'s ``reward_key``), which is
         also the default.
+    record : {"full", "thinned", "final"}
+        What is kept (:func:`localization_scan`): every step, every
+        ``record_every``-th step, or the last step and the settle steps.
+    record_every : int
+        The thinning of ``record="thinned"``; it must divide ``num_steps``.
 
     Returns
     -------
@@ -271,7 +376,12 @@ def run_localization(
         ``pair`` (:math:`sA + a`), ``outcome`` (the realised outcome :math:`k`),
         ``done`` (an absorbing goal was entered), ``novel`` (the BTLT novelty
         flag), with the settings in ``attrs`` (``target_index`` is -1 for a
-        task outside the library; ``reward_key``).
+        task outside the library; ``reward_key``). With ``record="thinned"``
+        ``step`` holds ``record_every, 2 record_every, ...``; with
+        ``record="final"`` there is no ``step`` dim, the variables are those
+        of the last step, and ``settle_step_<method>`` (``seed``) is the first
+        step from which that method's answer equals its final one
+        (:class:`FinalRecord`).
     """
     if key is None:
         raise ValueError("key is required: pass jax.random.key(seed)")
@@ -298,6 +408,7 @@ def run_localization(
             f"reward_key={reward_key!r} differs from the library's {library.reward_key!r}: "
             f"build the library with build_library(..., reward_key={reward_key!r})"
         )
+    _check_record(record, record_every, int(num_steps))
     params, target_index = _target_params(library, world, target)
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
@@ -313,9 +424,19 @@ def run_localization(
         policy,
         epsilon,
         reward_key,
+        record,
+        int(record_every) if record == "thinned" else 1,
     )
     rec = jax.tree.map(np.asarray, rec)
-    dims2 = ("seed", "step")
+    settle = {}
+    if record == "final":
+        settle = {
+            f"settle_step_{method}": (("seed",), rec.settle_step[:, i])
+            for i, method in enumerate(METHODS)
+            if method in methods
+        }
+        rec = rec.final
+    dims2 = ("seed",) if record == "final" else ("seed", "step")
     data = {
         "reward": (dims2, rec.reward),
         "pair": (dims2, rec.pair),
@@ -331,11 +452,12 @@ def run_localization(
         data["generative"] = (dims2 + ("task",), rec.probs_generative)
     if "mse" in methods:
         data["mse_best"] = (dims2, rec.mse_best)
-    coords = {
-        "seed": np.arange(num_seeds),
-        "step": np.arange(1, num_steps + 1),
-        "task": list(library.names),
-    }
+    data.update(settle)
+    coords = {"seed": np.arange(num_seeds), "task": list(library.names)}
+    if record == "full":
+        coords["step"] = np.arange(1, num_steps + 1)
+    elif record == "thinned":
+        coords["step"] = np.arange(record_every, num_steps + 1, record_every)
     attrs = {
         "policy": policy,
         "target_index": target_index,
@@ -347,5 +469,8 @@ def run_localization(
         "novelty_min_samples": int(novelty_min_samples),
         "statistic": statistic,
         "reward_key": reward_key,
+        "record": record,
     }
+    if record == "thinned":
+        attrs["record_every"] = int(record_every)
     return xr.Dataset(data, coords=coords, attrs=attrs)
