@@ -10,7 +10,15 @@ within 1.5x the pair-keyed one, so both run here, each the best of
 ``--repeats`` timed calls after one compiling call, and ``ratio`` is
 pair / transition throughput.
 
-Usage: ``python benchmarks/bench_rollout.py [--seeds N] [--steps T] [--repeats R] [--x64]``.
+Issue 19, in the same run: the pair-keyed rollout with ``record="final"``
+(the last posteriors and each method's settle step, no per-step posteriors)
+beside the full record, and a plain per-step numpy loop: one agent on the
+exact outcome model of the same task (:func:`~btlt_ppl.envs.exact.reward_outcomes`),
+Welford statistics, and BTLT recomputed over every visited pair after each
+step, as a reader would first write it. ``speedup_vs_numpy`` divides the
+fastest rollout's agent-steps/s by the numpy loop's.
+
+Usage: ``python benchmarks/bench_rollout.py [--seeds N] [--steps T] [--repeats R] [--numpy-steps N] [--x64]``.
 """
 
 from __future__ import annotations
@@ -21,6 +29,45 @@ import platform
 import time
 
 import jax
+import numpy as np
+from scipy.special import gammaln
+
+
+def numpy_loop(library, params, num_steps: int, seed: int = 0) -> float:
+    """Agent-steps/s of one agent in a plain numpy loop with a full BTLT recompute over visited pairs per step."""
+    from btlt_ppl.envs.exact import reward_outcomes
+
+    world = library.world
+    outcomes = [np.asarray(x) for x in reward_outcomes(world, params)]
+    prob, next_state, reward_mean, reward_std, done = (x.reshape(-1, x.shape[-1]) for x in outcomes)
+    theta, _, alpha, beta = (np.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior)
+    log_norm = gammaln(alpha + 0.5) - gammaln(alpha) - 0.5 * np.log(2 * np.pi * beta)
+    num_actions = prob.shape[0] // world.num_states
+    rng = np.random.default_rng(seed)
+    count, mean, m2 = (np.zeros(prob.shape[0]) for _ in range(3))
+    state = int(rng.integers(world.num_states))
+    start = time.perf_counter()
+    for _ in range(num_steps):
+        pair = state * num_actions + int(rng.integers(num_actions))
+        k = int(rng.choice(prob.shape[1], p=prob[pair]))
+        reward = reward_mean[pair, k] + reward_std[pair, k] * rng.standard_normal()
+        count[pair] += 1
+        delta = reward - mean[pair]
+        mean[pair] += delta / count[pair]
+        m2[pair] += delta * (reward - mean[pair])
+        # A reset draws any state (the rollout excludes goal cells): the same cost.
+        state = int(rng.integers(world.num_states)) if done[pair, k] else int(next_state[pair, k])
+        seen = np.flatnonzero(count)
+        n = count[seen]
+        log_lik = np.sum(
+            log_norm[:, seen]
+            + 0.5 * np.log(n)
+            - (alpha[:, seen] + 0.5) * np.log1p(n * (mean[seen] - theta[:, seen]) ** 2 / (2 * beta[:, seen])),
+            axis=1,
+        )
+        probs = np.exp(log_lik - log_lik.max())
+        probs /= probs.sum()
+    return num_steps / (time.perf_counter() - start)
 
 
 def main() -> None:
@@ -29,6 +76,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--samples-per-pair", type=int, default=10_000)
+    parser.add_argument("--numpy-steps", type=int, default=2000, help="steps of the numpy baseline")
     parser.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
     args = parser.parse_args()
     jax.config.update("jax_enable_x64", args.x64)
@@ -46,13 +94,19 @@ def main() -> None:
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
     }
-    for reward_key in ("pair", "transition"):
-        library = build_library(
-            suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
-        )
+    runs = (("pair", "full"), ("pair", "final"), ("transition", "full"))
+    libraries = {}
+    for reward_key, record in runs:
+        if reward_key not in libraries:
+            libraries[reward_key] = build_library(
+                suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
+            )
+        library = libraries[reward_key]
 
-        def run(library=library):
-            return run_localization(library, None, 0, args.steps, args.seeds, key=jax.random.key(2))
+        def run(library=library, record=record):
+            return run_localization(
+                library, None, 0, args.steps, args.seeds, key=jax.random.key(2), record=record
+            )
 
         run()
         times = []
@@ -60,11 +114,19 @@ def main() -> None:
             start = time.perf_counter()
             run()
             times.append(time.perf_counter() - start)
-        result[f"{reward_key}_agent_steps_per_s"] = args.seeds * args.steps / min(times)
+        name = reward_key if record == "full" else f"{reward_key}_{record}"
+        result[f"{name}_agent_steps_per_s"] = args.seeds * args.steps / min(times)
         result[f"{reward_key}_num_keys"] = int(library.posterior.theta[0].size)
     result["ratio"] = result["pair_agent_steps_per_s"] / result["transition_agent_steps_per_s"]
     result["within_1_5x"] = result["ratio"] <= 1.5
     result["meets_1e6"] = min(result["pair_agent_steps_per_s"], result["transition_agent_steps_per_s"]) >= 1e6
+    result["final_over_full"] = result["pair_final_agent_steps_per_s"] / result["pair_agent_steps_per_s"]
+    fastest = max(result["pair_agent_steps_per_s"], result["pair_final_agent_steps_per_s"])
+    result["numpy_steps"] = args.numpy_steps
+    result["numpy_agent_steps_per_s"] = numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps)
+    result["speedup_vs_numpy"] = fastest / result["numpy_agent_steps_per_s"]
+    result["meets_3e6"] = fastest >= 3e6
+    result["meets_1000x_numpy"] = result["speedup_vs_numpy"] >= 1000
     print(json.dumps(result, indent=2))
 
 
