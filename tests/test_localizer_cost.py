@@ -56,7 +56,7 @@ def scan_body_copies(step_fn, localizer, size):
 
     hlo = jax.jit(run).lower(pairs, rewards).compile().as_text()
     body = re.search(r"while\(.*body=%?([\w.\-]+)", hlo).group(1)
-    computation = re.search(rf"^%?{re.escape(body)} .*?^}}", hlo, re.S | re.M).group(0)
+    computation = re.search(rf"^%?{re.escape(body)} .*?^}}", hlo, re.DOTALL | re.MULTILINE).group(0)
     return re.findall(rf"= \w+\[{size}\]\{{0\}} copy\(", computation)
 
 

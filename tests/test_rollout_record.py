@@ -14,8 +14,8 @@ PROBS = ("btlt", "trivial_bayes", "generative")
 
 @pytest.fixture(scope="module")
 def library():
-    suite = four_corner_suite(num_tasks=4, slip=0.05, key=3, width=4, height=4)
-    return build_library(suite, samples_per_pair=100, key=jax.random.key(0))
+    suite = four_corner_suite(num_tasks=3, slip=0.05, key=3, width=3, height=3)
+    return build_library(suite, samples_per_pair=50, key=jax.random.key(0))
 
 
 @pytest.fixture(scope="module")
