@@ -27,14 +27,22 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.inference.checks import check_in_open_interval, check_positive
-from btlt_ppl.learning.agents import greedy_action, random_action
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
 from btlt_ppl.envs.keys import check_reward_key, key_index
-from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
+from btlt_ppl.inference.checks import check_in_open_interval, check_positive
 from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.priors import across_library_prior
+from btlt_ppl.learning.active import (
+    ACTIVE_POLICIES,
+    PLANNED_POLICIES,
+    ActiveModel,
+    act,
+    build_active_model,
+    init_plan,
+)
+from btlt_ppl.learning.agents import greedy_action, random_action
+from btlt_ppl.learning.library import TaskLibrary
 
 __all__ = [
     "POLICIES",
@@ -45,7 +53,7 @@ __all__ = [
     "run_localization",
 ]
 
-POLICIES = ("random", "task_switching")
+POLICIES = ("random", "task_switching") + ACTIVE_POLICIES
 METHODS = ("btlt", "trivial_bayes", "generative", "mse")
 
 
@@ -125,12 +133,15 @@ def localization_scan(
     policy: str = "random",
     epsilon=0.1,
     reward_key: str = "pair",
+    active: ActiveModel | None = None,
 ) -> StepRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
     ``policy="random"`` draws actions uniformly; ``"task_switching"`` acts
     greedily on ``q_values[g]`` with :math:`g` the current BTLT argmax, and a
-    uniform action with probability ``epsilon``. ``reward_key`` must be the
+    uniform action with probability ``epsilon``; the information-directed
+    policies of :mod:`btlt_ppl.learning.active` act on ``active`` and the
+    generative posterior. ``reward_key`` must be the
     keying of ``localizer``'s library. Keys per step:
     ``key_reset`` for the first start, then per step
     ``key_action, key_step = split(key_t)``.
@@ -139,36 +150,46 @@ def localization_scan(
     obs, env_state = world.reset(key_reset, params)
 
     def body(carry, key_t):
-        obs, env_state, loc_state = carry
+        obs, env_state, loc_state, plan_state = carry
         key_action, key_step = jax.random.split(key_t)
         if policy == "random":
             action = random_action(key_action)
-        else:
+        elif policy == "task_switching":
             g = localizer.best_task(loc_state, "btlt")
             action = greedy_action(q_values[g], obs, key_action, epsilon)
+        else:
+            probs = localizer.posterior(loc_state, "generative")
+            action, plan_state = act(key_action, active, plan_state, obs, probs, policy)
         next_obs, env_state, reward, done, info = world.step_auto_reset(
             key_step, env_state, action, params
         )
         pair = obs * NUM_ACTIONS + action
         outcome = info["outcome"]
         loc_state = localizer.update(loc_state, key_index(world, reward_key, pair, outcome), reward)
-        return (next_obs, env_state, loc_state), _record(
+        return (next_obs, env_state, loc_state, plan_state), _record(
             localizer, loc_state, pair, outcome, reward, done
         )
 
+    loc_state = localizer.init()
+    plan_state = ()
+    if policy in ACTIVE_POLICIES:
+        plan_state = init_plan(active, localizer.posterior(loc_state, "generative"), policy)
     keys = jax.random.split(key_steps, num_steps)
-    _, records = jax.lax.scan(body, (obs, env_state, localizer.init()), keys)
+    _, records = jax.lax.scan(body, (obs, env_state, loc_state, plan_state), keys)
     return records
 
 
 @partial(jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key"))
-def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key):
+def _batched_scan(keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, active):
     run = partial(
         localization_scan, world=world, num_steps=num_steps, policy=policy, reward_key=reward_key
     )
-    return jax.vmap(
-        lambda key: run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon)
-    )(keys)
+
+    def one(key):
+        return run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon, active=active)
+
+    # A planned policy replans under lax.cond, which vmap would turn into running both branches every step.
+    return jax.lax.map(one, keys) if policy in PLANNED_POLICIES else jax.vmap(one)(keys)
 
 
 @jax.jit
@@ -231,6 +252,9 @@ def run_localization(
     novelty_min_samples: int = 7,
     statistic: str = "sample_mean",
     reward_key: str | None = None,
+    info_lambda: float = 1.0,
+    replan_tv: float = 0.1,
+    replan_every: int = 100,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
 
@@ -244,8 +268,10 @@ def run_localization(
         A library index, or a task not in the library (same world and slip).
     num_steps, num_seeds : int
         Sizes.
-    policy : {"random", "task_switching"}
-        How the agent acts while localizing.
+    policy : {"random", "task_switching", "info_greedy", "info_planned", "info_reward", "oracle"}
+        How the agent acts while localizing (:mod:`btlt_ppl.learning.active`;
+        ``"oracle"`` needs a library ``target``). Seeds are vmapped, and
+        mapped one after another for the planned policies.
     methods : sequence of {"btlt", "trivial_bayes", "generative", "mse"}
         Which results to keep in the dataset (all are computed: they share
         one pass).
@@ -260,6 +286,9 @@ def run_localization(
         be the library's (build it with
         :func:`~btlt_ppl.learning.library.build_library`'s ``reward_key``), which is
         also the default.
+    info_lambda, replan_tv, replan_every
+        Settings of the information-directed policies
+        (:func:`~btlt_ppl.learning.active.build_active_model`).
 
     Returns
     -------
@@ -299,6 +328,13 @@ def run_localization(
             f"build the library with build_library(..., reward_key={reward_key!r})"
         )
     params, target_index = _target_params(library, world, target)
+    if policy == "oracle" and target_index < 0:
+        raise ValueError("policy='oracle' needs a library target (an index): it knows the task")
+    active = None
+    if policy in ACTIVE_POLICIES:
+        active = build_active_model(
+            library, target_index, info_lambda=info_lambda, replan_tv=replan_tv, replan_every=replan_every
+        )
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
     )
@@ -313,6 +349,7 @@ def run_localization(
         policy,
         epsilon,
         reward_key,
+        active,
     )
     rec = jax.tree.map(np.asarray, rec)
     dims2 = ("seed", "step")
@@ -348,4 +385,6 @@ def run_localization(
         "statistic": statistic,
         "reward_key": reward_key,
     }
+    if active is not None:
+        attrs.update(info_lambda=float(info_lambda), replan_tv=float(replan_tv), replan_every=int(replan_every))
     return xr.Dataset(data, coords=coords, attrs=attrs)
