@@ -1,0 +1,96 @@
+"""Information-directed policies: gains against scipy quadrature, plans against a NumPy value iteration."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_information import quad_mutual_information
+
+from btlt_ppl.envs.exact import reward_outcomes
+from btlt_ppl.learning.active import PLAN_SWEEPS, act, action_gains, build_active_model, init_plan, plan
+from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.validation.libraries import four_corner_library
+
+PROBS = np.array([0.5, 0.3, 0.2])
+
+
+@pytest.fixture(scope="module")
+def library():
+    return four_corner_library(slip=0.1, num_tasks=3, samples_per_pair=300, width=3, height=3, reward_key="transition")
+
+
+def _goal_state(library):
+    """A state facing into the goal at (0, 0) from (1, 1): heading south-west."""
+    world = library.world
+    return int(world.encode(jnp.int32(1), jnp.int32(1), jnp.int32(5)))
+
+
+def test_action_gain_is_the_outcome_weighted_gain_of_the_library_predictive(library):
+    model = build_active_model(library)
+    s = _goal_state(library)
+    gains = np.asarray(action_gains(model, jnp.asarray(PROBS), s))
+    theta, tau, alpha, beta = (np.asarray(x) for x in library.posterior)
+    out = reward_outcomes(library.world, library.task(0))
+    key_of = np.asarray(model.key_of)[s]
+    expected = np.zeros(4)
+    for a in range(4):
+        for k in range(3):
+            idx = np.unravel_index(key_of[a, k], theta.shape[1:])
+            loc, t, al, be = (x[(slice(None),) + idx] for x in (theta, tau, alpha, beta))
+            # SPEC section 2: the predictive of one reward, t(2 alpha, theta, sqrt(beta (tau + 1) / (alpha tau))).
+            scale = np.sqrt(be * (t + 1) / (al * t))
+            expected[a] += float(out.prob[s, a, k]) * quad_mutual_information(loc, scale, al, PROBS)
+    # Quadrature error (2.5e-4, test_information) plus K = 3 left-out keys of at most 1e-4 each.
+    np.testing.assert_allclose(gains, expected, atol=5.5e-4)
+    assert gains.max() > 0.1  # the forward move enters the goal: an informative key
+
+
+def test_plan_is_value_iteration_on_the_shared_model(library):
+    model = build_active_model(library, gamma=0.8)
+    reward = np.asarray(action_gains(model, jnp.asarray(PROBS)))
+    out = jax.tree.map(np.asarray, reward_outcomes(library.world, library.task(0)))
+    q = np.zeros_like(reward)
+    for _ in range(PLAN_SWEEPS):
+        v = q.max(-1)
+        q = reward + 0.8 * np.sum(out.prob * (1 - out.done) * v[out.next_state], axis=-1)
+    np.testing.assert_allclose(np.asarray(plan(model, jnp.asarray(reward))), q, rtol=1e-10, atol=1e-12)
+
+
+def test_greedy_takes_the_most_informative_action_and_breaks_ties_at_random(library):
+    model = build_active_model(library)
+    s = _goal_state(library)
+    probs = jnp.asarray(PROBS)
+    state = init_plan(model, probs, "info_greedy")
+    keys = jax.random.split(jax.random.key(0), 64)
+    chosen = jax.vmap(lambda k: act(k, model, state, s, probs, "info_greedy")[0])(keys)
+    assert set(np.asarray(chosen)) == {int(np.argmax(np.asarray(action_gains(model, probs, s))))}
+    # A posterior sure of one task: every gain is 0, so every action is a tie.
+    sure = jnp.asarray([1.0, 0.0, 0.0])
+    chosen = jax.vmap(lambda k: act(k, model, state, s, sure, "info_greedy")[0])(keys)
+    assert set(np.asarray(chosen)) == {0, 1, 2, 3}
+
+
+def test_planned_policy_runs_in_run_localization_and_replans(library):
+    ds = run_localization(library, None, 1, 60, 2, policy="info_planned", key=jax.random.key(3), methods=("btlt",))
+    assert ds.btlt.shape == (2, 60, 3) and ds.attrs["replan_tv"] == 0.1
+    model = build_active_model(library, replan_tv=0.05)
+    state = init_plan(model, jnp.asarray(PROBS), "info_planned")
+    moved = jnp.asarray([0.1, 0.1, 0.8])
+    _, after = act(jax.random.key(0), model, state, 0, moved, "info_planned")
+    np.testing.assert_allclose(np.asarray(after.probs), np.asarray(moved))
+    _, kept = act(jax.random.key(0), model, state, 0, jnp.asarray(PROBS), "info_planned")
+    np.testing.assert_allclose(np.asarray(kept.probs), PROBS)
+    assert int(kept.age) == 1
+
+
+def test_bad_settings_are_rejected(library):
+    with pytest.raises(ValueError, match="oracle"):
+        run_localization(library, None, library.task(0), 10, 1, policy="oracle", key=jax.random.key(0))
+    with pytest.raises(ValueError, match="replan_tv"):
+        build_active_model(library, replan_tv=0.0)
+    with pytest.raises(ValueError, match="info_lambda"):
+        build_active_model(library, info_lambda=-1.0)
+    with pytest.raises(ValueError, match="replan_every"):
+        build_active_model(library, replan_every=0)
+    with pytest.raises(ValueError, match="target_index"):
+        build_active_model(library, target_index=3)
