@@ -47,7 +47,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         width=size["width"], height=size["width"],
     )
     targets = range(size["num_targets"])
-    steps, loc, correct = [], [], []
+    loc, correct = [], []
     for p, policy in enumerate(POLICIES):
         runs = common.localization_runs(
             library, targets, size["num_seeds"], size["num_steps"], policy, jax.random.fold_in(jax.random.key(seed), p),
