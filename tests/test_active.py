@@ -94,3 +94,26 @@ def test_bad_settings_are_rejected(library):
         build_active_model(library, replan_every=0)
     with pytest.raises(ValueError, match="target_index"):
         build_active_model(library, target_index=3)
+
+
+def test_active_suite_rejects_bad_sizes():
+    from btlt_ppl.validation import active
+
+    with pytest.raises(ValueError, match="suites"):
+        active.run("tiny", progress=False, suites=["nowhere"])
+    with pytest.raises(ValueError, match="num_targets"):
+        active.run("tiny", progress=False, num_targets=9)
+
+
+@pytest.mark.slow
+def test_active_suite_and_figure_run_at_the_tiny_profile(tmp_path):
+    from btlt_ppl.paper_figures import fig_active
+    from btlt_ppl.validation import active
+
+    result = active.run("tiny", progress=False)
+    assert set(result.policy.values) == set(active.POLICIES)
+    assert result.localization_step.shape[-1] == 4 and "median localization step" in active.describe(result)
+    assert set(active.plot(result)) == {"active_four_corner"}
+    assert np.all(np.isnan(result.novel_decision_step.sel(policy="oracle")))
+    nc = fig_active.compute("tiny", out_dir=tmp_path)
+    assert fig_active.plot(nc).exists() and len(fig_active.claims(fig_active.load_result(nc))) == 1
