@@ -75,6 +75,7 @@ SUITES = (
     SuiteEntry("novelty", "btlt_ppl.validation.novelty"),
     SuiteEntry("transfer", "btlt_ppl.validation.transfer"),
     SuiteEntry("tracking", "btlt_ppl.validation.tracking"),
+    SuiteEntry("active", "btlt_ppl.validation.active"),
 )
 
 

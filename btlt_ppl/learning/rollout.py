@@ -37,6 +37,14 @@ from btlt_ppl.inference import Localizer, LocalizerState
 from btlt_ppl.inference.localizer import METHODS
 from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.priors import across_library_prior
+from btlt_ppl.learning.active import (
+    ACTIVE_POLICIES,
+    PLANNED_POLICIES,
+    ActiveModel,
+    act,
+    build_active_model,
+    init_plan,
+)
 
 __all__ = [
     "POLICIES",
@@ -50,7 +58,7 @@ __all__ = [
     "run_localization",
 ]
 
-POLICIES = ("random", "task_switching")
+POLICIES = ("random", "task_switching") + ACTIVE_POLICIES
 #: What a rollout records: every step, every ``record_every``-th step, or the end only.
 RECORDS = ("full", "thinned", "final")
 
@@ -174,12 +182,15 @@ def localization_scan(
     reward_key: str = "pair",
     record: str = "full",
     record_every: int = 1,
+    active: ActiveModel | None = None,
 ) -> StepRecord | FinalRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
     ``policy="random"`` draws actions uniformly; ``"task_switching"`` acts
     greedily on ``q_values[g]`` with :math:`g` the current BTLT argmax, and a
-    uniform action with probability ``epsilon``. ``reward_key`` must be the
+    uniform action with probability ``epsilon``; the information-directed
+    policies of :mod:`btlt_ppl.learning.active` act on ``active`` and the
+    generative posterior. ``reward_key`` must be the
     keying of ``localizer``'s library. Keys per step:
     ``key_reset`` for the first start, then per step
     ``key_action, key_step = split(key_t)``.
@@ -201,27 +212,34 @@ def localization_scan(
     obs, env_state = world.reset(key_reset, params)
 
     def step(carry, key_t):
-        obs, env_state, loc_state = carry
+        obs, env_state, loc_state, plan_state = carry
         key_action, key_step = jax.random.split(key_t)
         if policy == "random":
             action = random_action(key_action)
-        else:
+        elif policy == "task_switching":
             g = localizer.best_task(loc_state, "btlt")
             action = greedy_action(q_values[g], obs, key_action, epsilon)
+        else:
+            probs = localizer.posterior(loc_state, "generative")
+            action, plan_state = act(key_action, active, plan_state, obs, probs, policy)
         next_obs, env_state, reward, done, info = world.step_auto_reset(
             key_step, env_state, action, params
         )
         pair = obs * NUM_ACTIONS + action
         outcome = info["outcome"]
         loc_state = localizer.update(loc_state, key_index(world, reward_key, pair, outcome), reward)
-        return (next_obs, env_state, loc_state), (pair, outcome, reward, done)
+        return (next_obs, env_state, loc_state, plan_state), (pair, outcome, reward, done)
 
     def recorded_step(carry, key_t):
         carry, (pair, outcome, reward, done) = step(carry, key_t)
         return carry, _record(localizer, carry[2], pair, outcome, reward, done)
 
     keys = jax.random.split(key_steps, num_steps)
-    carry = (obs, env_state, localizer.init())
+    loc_state = localizer.init()
+    plan_state = ()
+    if policy in ACTIVE_POLICIES:
+        plan_state = init_plan(active, localizer.posterior(loc_state, "generative"), policy)
+    carry = (obs, env_state, loc_state, plan_state)
     if record == "full":
         return jax.lax.scan(recorded_step, carry, keys)[1]
     if record == "thinned":
@@ -255,7 +273,7 @@ def localization_scan(
     jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key", "record", "record_every")
 )
 def _batched_scan(
-    keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, record, record_every
+    keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, record, record_every, active
 ):
     run = partial(
         localization_scan,
@@ -266,9 +284,12 @@ def _batched_scan(
         record=record,
         record_every=record_every,
     )
-    return jax.vmap(
-        lambda key: run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon)
-    )(keys)
+
+    def one(key):
+        return run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon, active=active)
+
+    # A planned policy replans under lax.cond, which vmap would turn into running both branches every step.
+    return jax.lax.map(one, keys) if policy in PLANNED_POLICIES else jax.vmap(one)(keys)
 
 
 def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
@@ -373,6 +394,9 @@ def run_localization(
     reward_key: str | None = None,
     record: str = "full",
     record_every: int = 1,
+    info_lambda: float = 1.0,
+    replan_tv: float = 0.1,
+    replan_every: int = 100,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
 
@@ -389,8 +413,10 @@ def run_localization(
         world's goal count only).
     num_steps, num_seeds : int
         Sizes.
-    policy : {"random", "task_switching"}
-        How the agent acts while localizing.
+    policy : {"random", "task_switching", "info_greedy", "info_planned", "info_reward", "oracle"}
+        How the agent acts while localizing (:mod:`btlt_ppl.learning.active`;
+        ``"oracle"`` needs a library ``target``). Seeds are vmapped, and
+        mapped one after another for the planned policies.
     methods : sequence of {"btlt", "trivial_bayes", "generative", "mse"}
         Which results to keep in the dataset (all are computed: they share
         one pass).
@@ -410,6 +436,9 @@ def run_localization(
         ``record_every``-th step, or the last step and the settle steps.
     record_every : int
         The thinning of ``record="thinned"``; it must divide ``num_steps``.
+    info_lambda, replan_tv, replan_every
+        Settings of the information-directed policies
+        (:func:`~btlt_ppl.learning.active.build_active_model`).
 
     Returns
     -------
@@ -454,6 +483,13 @@ def run_localization(
         )
     _check_record(record, record_every, int(num_steps))
     params, target_index = _target_params(library, world, target)
+    if policy == "oracle" and target_index < 0:
+        raise ValueError("policy='oracle' needs a library target (an index): it knows the task")
+    active = None
+    if policy in ACTIVE_POLICIES:
+        active = build_active_model(
+            library, target_index, info_lambda=info_lambda, replan_tv=replan_tv, replan_every=replan_every
+        )
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
     )
@@ -470,6 +506,7 @@ def run_localization(
         reward_key,
         record,
         int(record_every) if record == "thinned" else 1,
+        active,
     )
     rec = jax.tree.map(np.asarray, rec)
     settle = {}
@@ -517,4 +554,6 @@ def run_localization(
     }
     if record == "thinned":
         attrs["record_every"] = int(record_every)
+    if active is not None:
+        attrs.update(info_lambda=float(info_lambda), replan_tv=float(replan_tv), replan_every=int(replan_every))
     return xr.Dataset(data, coords=coords, attrs=attrs)
