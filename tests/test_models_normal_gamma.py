@@ -17,7 +17,7 @@ PRIOR = NormalGamma(0.5, 2.0, 3.0, 1.5)
 def test_log_joint_equals_the_scipy_normal_gamma_density():
     obs = np.array([0.1, -0.4, 2.0, 0.7])
     m, lam = 0.3, 1.7
-    got, _ = log_density(normal_gamma_model, (PRIOR,), {"obs": obs}, {"mean": m, "precision": lam})
+    got, _ = log_density(normal_gamma_model, (PRIOR,), {"reward": obs}, {"mean": m, "precision": lam})
     theta, tau, alpha, beta = PRIOR
     want = (
         stats.gamma.logpdf(lam, alpha, scale=1 / beta)
