@@ -68,7 +68,7 @@ def test_make_vec_equals_single_envs_with_seed_plus_i():
     obs, _ = vec.reset(seed=seed)
     vec_obs, vec_rew, vec_term = [obs], [], []
     for a in actions:
-        obs, reward, terminated, truncated, _ = vec.step(a)
+        obs, reward, terminated, _, _ = vec.step(a)
         vec_obs.append(obs), vec_rew.append(reward), vec_term.append(terminated)
     assert np.any(vec_term), "the comparison must cross an episode end"
     for i in range(num_envs):

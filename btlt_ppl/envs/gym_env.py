@@ -51,8 +51,8 @@ from typing import ClassVar
 
 import gymnasium
 import jax
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -430,7 +430,7 @@ class GridWorldVectorEnv(VectorEnv):
                 pair = world.encode(state.x, state.y, state.heading) * NUM_ACTIONS + action
                 reward_key = key_index(world, self.reward_key, pair, outcome)
                 info = stepped[4] | {"reward_key": reward_key}
-                pick = lambda a, b: jnp.where(fresh, a, b)  # noqa: E731
+                pick = lambda a, b: jnp.where(fresh, a, b)
                 return (
                     pick(obs0, stepped[0]),
                     jax.tree.map(pick, state0, stepped[1]),
