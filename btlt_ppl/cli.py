@@ -1,7 +1,9 @@
-"""The ``btlt`` command line (Typer)."""
+"""The ``btlt`` command line (Typer); also ``python -m btlt_ppl``."""
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import jax
@@ -9,12 +11,35 @@ import typer
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 
+#: Compilations faster than this are not worth a disk round trip.
+CACHE_MIN_COMPILE_SECONDS = 0.5
+
+
+def compilation_cache_dir() -> Path:
+    """Where the CLI keeps JAX's persistent compilation cache.
+
+    ``$JAX_COMPILATION_CACHE_DIR`` when set, else ``btlt_ppl/jax`` in the
+    user's cache folder (``$XDG_CACHE_HOME``, default ``~/.cache``; on Windows
+    ``%LOCALAPPDATA%``).
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.environ.get("LOCALAPPDATA") or Path.home() / ".cache"
+    return Path(base) / "btlt_ppl" / "jax"
+
 
 @app.callback()
-def main() -> None:
+def main(
+    no_cache: bool = typer.Option(
+        False, "--no-cache", help="Do not use JAX's persistent compilation cache (default: on, in the user cache folder)."
+    ),
+) -> None:
     """btlt_ppl: Bayesian Task Localization, validated."""
     # The validation suites compare with closed forms to tight tolerances.
     jax.config.update("jax_enable_x64", True)
+    if not no_cache:
+        jax.config.update("jax_compilation_cache_dir", str(compilation_cache_dir()))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
 
 
 def _conjugacy_result(seed: int, profile: str = "quick"):
@@ -88,6 +113,7 @@ def report(
         help="Key the library statistics of the suites that take one by pair (s, a), the paper's, or by "
         "transition (s, a, s'); the slip and threshold suites show both side by side.",
     ),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars; print only the summary table."),
 ) -> None:
     """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
@@ -111,6 +137,7 @@ def report(
             dask_local=dask_local,
             resume=resume,
             reward_key=reward_key,
+            progress=not quiet,
         )
     except ReportError as err:
         typer.echo(f"error: {err}", err=True)
@@ -124,3 +151,58 @@ def report(
     if failed:
         typer.echo(f"FAILED suites: {', '.join(failed)}", err=True)
         raise typer.Exit(1)
+
+
+@app.command()
+def diagnose(
+    report_dir: Path = typer.Argument(..., help="A folder written by btlt report."),
+    as_json: bool = typer.Option(False, "--json", help="Machine output: every verdict as JSON."),
+) -> None:
+    """Print the verdict of every check of a saved report, and by how much each failure missed.
+
+    Read from the report's netCDF results alone (results.nc, else the per-suite
+    files), compared with its summary.json. Exit 0 when every check holds, 1
+    when one fails or the summary disagrees, 2 when REPORT_DIR is no report.
+    """
+    from btlt_ppl.report.diagnose import diagnose as read_report
+    from btlt_ppl.report.diagnose import format_diagnosis
+
+    try:
+        diagnosis = read_report(report_dir)
+    except (ValueError, OSError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(diagnosis.to_json(), indent=2) if as_json else format_diagnosis(diagnosis))
+    if not diagnosis.passed:
+        raise typer.Exit(1)
+
+
+def _suite_rows(suites):
+    """``(name, module name)`` of every report suite, whether the table maps names or lists entries."""
+    if isinstance(suites, dict):
+        return list(suites.items())
+    return [(entry.name, entry.module) for entry in suites]
+
+
+@app.command(name="list")
+def list_suites() -> None:
+    """List the report's suites, their profiles and the estimated wall time of each profile."""
+    import importlib
+
+    from btlt_ppl.report import build
+
+    lines = ["| suite | title | profiles | est. tiny | est. quick | est. paper |", "|---|---|---|---|---|---|"]
+    total = dict.fromkeys(build.PROFILES, 0.0)
+    for name, module_name in _suite_rows(build.SUITES):
+        module = module_name if not isinstance(module_name, str) else importlib.import_module(module_name)
+        quick = build.ESTIMATED_SECONDS.get(name)
+        cells = []
+        for profile in build.PROFILES:
+            seconds = None if quick is None else quick * build.PROFILE_SCALE[profile]
+            total[profile] += seconds or 0.0
+            cells.append("?" if seconds is None else f"~{seconds:.0f} s")
+        profiles = ", ".join(getattr(module, "SIZES", {}))
+        lines.append(f"| {name} | {getattr(module, 'TITLE', name)} | {profiles} | " + " | ".join(cells) + " |")
+    lines.append("| all | | | " + " | ".join(f"~{total[p]:.0f} s" for p in build.PROFILES) + " |")
+    typer.echo("\n".join(lines))
+    typer.echo("Estimates: quick measured with a warm JAX cache on 2 shared cores; tiny and paper scaled from it.")

@@ -17,7 +17,7 @@ def test_report_writes_page_summary_results_and_figures(tmp_path, fake_report_su
     out = tmp_path / "rep"
     result = runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--seed", "3"])
     assert result.exit_code == 0, result.output
-    assert sorted(p.name for p in out.iterdir()) == ["fake.nc", "figures", "index.html", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["fake.nc", "figures", "index.html", "results.nc", "summary.json"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["passed"] and summary["seed"] == 3 and summary["profile"] == "tiny"
     assert summary["suites"]["fake"]["checks"] == {"x_is_fine": True}

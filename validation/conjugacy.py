@@ -40,7 +40,9 @@ import arviz as az
 import jax
 import numpy as np
 import xarray as xr
+from arviz_base import from_dict
 from scipy import stats
+from tqdm import tqdm
 
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.inference.normal_gamma import (
@@ -55,7 +57,8 @@ from btlt_ppl.inference.normal_gamma import (
 )
 from btlt_ppl.validation.results import make_result
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
-from btlt_ppl.validation.task_identity import task_identity_suite
+from btlt_ppl.validation.task_identity import CASES as TASK_IDENTITY_CASES
+from btlt_ppl.validation.task_identity import task_identity_conjugacy
 
 __all__ = [
     "DEFAULT_PRIOR",
@@ -144,7 +147,8 @@ def normal_gamma_conjugacy(
     num_rewards: int = 50,
     seed: int = 0,
     posterior_fn=posterior,
-) -> xr.Dataset:
+    keep_fit: bool = False,
+):
     """Compare NUTS on the normal-gamma model with ``posterior_fn`` on one dataset.
 
     Parameters
@@ -161,10 +165,13 @@ def normal_gamma_conjugacy(
     posterior_fn : callable
         ``(prior, stats) -> NormalGamma``, the closed form under test; a wrong
         one must make the suite fail.
+    keep_fit : bool
+        Also return the NUTS fit as an ArviZ DataTree (groups ``posterior``:
+        ``mean``, ``precision``, ``variance``; ``sample_stats``: ``diverging``).
 
     Returns
     -------
-    xarray.Dataset
+    xarray.Dataset, or (xarray.Dataset, xarray.DataTree) with ``keep_fit``
         A labelled result (:mod:`btlt_ppl.validation.results`): ``exact``,
         ``estimate``, ``mcse``, ``z``, ``r_hat`` and ``ess`` over ``quantity``;
         ``ks_statistic`` and ``ks_pvalue`` over ``marginal``; the exact
@@ -228,37 +235,75 @@ def normal_gamma_conjugacy(
         num_divergent=((), num_divergent),
     )
     coords = dict(quantity=list(QUANTITIES), marginal=["M", "lambda"], param=list(NormalGamma._fields))
-    return make_result(f"conjugacy/normal_gamma/{name}", data_vars, checks, settings, coords)
+    margins = {
+        "z_below_4": (float(np.max(np.abs(z))), Z_MAX),
+        "r_hat_below_1_01": (float(np.max(r_hat)), R_HAT_MAX),
+        "ess_above_400": (float(np.min(ess)), ESS_MIN),
+        "ks_pvalue_above_0_001": (float(np.min(ks_pvalue)), KS_LEVEL),
+        "no_divergences": (float(num_divergent), 0.0),
+    }
+    result = make_result(f"conjugacy/normal_gamma/{name}", data_vars, checks, settings, coords, margins)
+    if not keep_fit:
+        return result
+    fit = from_dict(
+        {
+            "posterior": {k: np.asarray(samples[k]) for k in ("mean", "precision", "variance")},
+            "sample_stats": {"diverging": np.asarray(samples["diverging"])},
+        }
+    )
+    return result, fit
 
 
-def _normal_gamma_suite(seed: int, **sizes) -> dict[str, xr.Dataset]:
-    return {name: normal_gamma_conjugacy(name, seed=seed, **sizes) for name in DATASETS}
+def _normal_gamma_case(case: str, seed: int, **sizes) -> dict:
+    """The labelled result of one dataset and, under ``<case>/fit``, its NUTS fit."""
+    result, fit = normal_gamma_conjugacy(case, seed=seed, keep_fit=True, **sizes)
+    return {case: result, f"{case}/fit": fit}
 
 
-#: Suite name -> ``(seed, **sizes) -> {case: labelled result}``. Every model
-#: checked exact-versus-MCMC registers here (the task-identity model next).
-SUITES = {"normal_gamma": _normal_gamma_suite, "task_identity": task_identity_suite}
+def _task_identity_case(case: str, seed: int, **sizes) -> dict:
+    return {case: task_identity_conjugacy(case, seed=seed, **sizes)}
 
 
-def run_conjugacy(seed: int = 0, num_warmup: int = 1000, num_samples: int = 1000, num_chains: int = 2) -> xr.DataTree:
-    """Run every conjugacy suite on every dataset.
+#: Suite name -> ``(cases, (case, seed, **sizes) -> {node: result or fit})``.
+#: Every model checked exact-versus-MCMC registers here.
+SUITES = {
+    "normal_gamma": (tuple(DATASETS), _normal_gamma_case),
+    "task_identity": (TASK_IDENTITY_CASES, _task_identity_case),
+}
+
+
+def run_conjugacy(
+    seed: int = 0,
+    num_warmup: int = 1000,
+    num_samples: int = 1000,
+    num_chains: int = 2,
+    progress: bool = False,
+) -> xr.DataTree:
+    """Run every conjugacy suite on every dataset, with a progress bar over the cases.
 
     Returns
     -------
     xarray.DataTree
-        One node per ``suite/case``, each a labelled result.
+        One node per ``suite/case``, each a labelled result; the normal-gamma
+        cases have a child ``fit`` with the NUTS draws as ArviZ groups
+        ``posterior`` and ``sample_stats``.
     """
     sizes = dict(num_warmup=num_warmup, num_samples=num_samples, num_chains=num_chains)
-    return xr.DataTree.from_dict(
-        {f"{suite}/{case}": ds for suite, run in SUITES.items() for case, ds in run(seed, **sizes).items()}
-    )
+    jobs = [(suite, case, fn) for suite, (cases, fn) in SUITES.items() for case in cases]
+    nodes = {}
+    with tqdm(total=len(jobs), desc="conjugacy", unit="case", disable=not progress) as bar:
+        for suite, case, fn in jobs:
+            bar.set_postfix_str(f"{suite}/{case}")
+            nodes |= {f"{suite}/{path}": node for path, node in fn(case, seed, **sizes).items()}
+            bar.update()
+    return xr.DataTree.from_dict(nodes)
 
 
 def run(profile: str = "quick", seed: int = 0, progress: bool = True, **overrides) -> xr.DataTree:
     """The conjugacy suite at a report profile's sizes (see :data:`SIZES`)."""
     if profile not in SIZES:
         raise ValueError(f"profile must be one of {tuple(SIZES)}; got {profile!r}")
-    return run_conjugacy(seed, **{**SIZES[profile], **overrides})
+    return run_conjugacy(seed, progress=progress, **{**SIZES[profile], **overrides})
 
 
 def plot(result: xr.DataTree) -> dict:

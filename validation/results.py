@@ -8,6 +8,10 @@ A result is an :class:`xarray.Dataset`:
   holds the named pass/fail checks (``z_below_4``, ``r_hat_below_1_01``, ...;
   xarray forbids a data variable named like its dimension, hence the two
   names): ``ds.check_passed.sel(check="z_below_4")``;
+- optionally ``check_value`` and ``check_threshold`` over ``check``: the
+  number each check compares and the bound it compares it with (NaN where a
+  check records none), so that a saved result says by how much a check
+  passed or failed (``btlt diagnose``);
 - ``attrs`` hold ``name`` (the suite and case), ``passed`` (``1`` when every
   check holds, else ``0``), ``settings`` (the inference settings and seed) and
   ``versions`` (of the packages that produced it).
@@ -54,7 +58,9 @@ def _versions() -> dict[str, str]:
     return {package: one(package) for package in _VERSIONED}
 
 
-def make_result(name: str, data_vars: dict, checks: dict[str, bool], settings: dict, coords=None) -> xr.Dataset:
+def make_result(
+    name: str, data_vars: dict, checks: dict[str, bool], settings: dict, coords=None, margins=None
+) -> xr.Dataset:
     """Build a labelled result.
 
     Parameters
@@ -67,18 +73,33 @@ def make_result(name: str, data_vars: dict, checks: dict[str, bool], settings: d
         Named pass/fail checks, stored as the boolean variable ``check_passed``.
     settings : dict
         JSON-serialisable settings (seed, sizes, prior, ...).
+    margins : dict of str to (float, float), optional
+        ``check -> (value, threshold)``: the number a check compares and its
+        bound, stored as ``check_value`` and ``check_threshold`` (NaN for the
+        checks not named).
 
     Raises
     ------
     ValueError
-        When ``checks`` is empty or ``data_vars`` already uses ``check`` or ``check_passed``.
+        When ``checks`` is empty, ``data_vars`` already uses ``check``,
+        ``check_passed``, ``check_value`` or ``check_threshold``, or
+        ``margins`` names a check that ``checks`` lacks.
     """
     if not checks:
         raise ValueError("checks must name at least one pass/fail check")
-    if {"check", "check_passed"} & set(data_vars):
-        raise ValueError("data_vars must not use the names 'check' and 'check_passed', which hold the checks")
+    reserved = {"check", "check_passed", "check_value", "check_threshold"}
+    if reserved & set(data_vars):
+        raise ValueError(f"data_vars must not use the names {sorted(reserved)}, which hold the checks")
+    margins = {} if margins is None else dict(margins)
+    unknown = sorted(set(margins) - set(checks))
+    if unknown:
+        raise ValueError(f"margins name checks {unknown} that checks lacks; checks has {list(checks)}")
     ds = xr.Dataset(data_vars, coords=coords)
     ds["check_passed"] = ("check", np.array([bool(v) for v in checks.values()]))
+    if margins:
+        nan = (float("nan"), float("nan"))
+        ds["check_value"] = ("check", np.array([float(margins.get(c, nan)[0]) for c in checks]))
+        ds["check_threshold"] = ("check", np.array([float(margins.get(c, nan)[1]) for c in checks]))
     ds = ds.assign_coords(check=list(checks))
     ds.attrs.update(
         name=name,
@@ -155,7 +176,11 @@ def _format_dataset(ds: xr.Dataset) -> list[str]:
         widths = [max(len(r[j]) for r in [header] + rows) for j in range(len(header))]
         lines += ["  ".join(cell.rjust(w) for cell, w in zip(row, widths)) for row in [header] + rows]
         lines.append("")
-    lines += [f"  [{'x' if ok else ' '}] {name}" for name, ok in zip(ds["check"].values, ds["check_passed"].values)]
+    values = ds["check_value"].values if "check_value" in ds else np.full(ds.sizes["check"], np.nan)
+    bounds = ds["check_threshold"].values if "check_threshold" in ds else np.full(ds.sizes["check"], np.nan)
+    for name, ok, value, bound in zip(ds["check"].values, ds["check_passed"].values, values, bounds):
+        margin = "" if np.isnan(value) else f"  ({value:.4g} vs {bound:.4g})"
+        lines.append(f"  [{'x' if ok else ' '}] {name}{margin}")
     return lines
 
 

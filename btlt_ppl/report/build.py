@@ -3,7 +3,12 @@
 :func:`build_report` runs each suite of :data:`SUITES` at a profile's sizes,
 saves its labelled result as netCDF and its figures as PNG, and writes
 ``index.html`` (summary table of every check, figures inline, settings,
-versions, seeds, wall times) and ``summary.json``. The folder is assembled in
+versions, seeds, wall times), ``summary.json`` and ``results.nc``: one
+DataTree with a group per suite, so that
+``xarray.open_datatree("report/results.nc")`` opens every result at once
+(the per-suite ``<suite>.nc`` files hold the same nodes). A suite's MCMC fits
+are nodes with ArviZ's ``posterior`` and ``sample_stats`` groups, on which
+``arviz.summary`` and ``arviz_plots`` work directly. The folder is assembled in
 a temporary directory beside the destination and renamed into place at the
 end, so the destination holds either the previous report or the complete new
 one: an error or Ctrl-C leaves no partial report.
@@ -38,7 +43,16 @@ from pathlib import Path
 
 from btlt_ppl.report.html import render_page
 
-__all__ = ["PROFILES", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
+__all__ = [
+    "ESTIMATED_SECONDS",
+    "PROFILES",
+    "RESULTS_FILE",
+    "SUITES",
+    "ReportError",
+    "SuiteOutcome",
+    "build_report",
+    "summary_table",
+]
 
 PROFILES = ("tiny", "quick", "paper")
 
@@ -53,6 +67,28 @@ SUITES = {
     "novelty": "btlt_ppl.validation.novelty",
     "transfer": "btlt_ppl.validation.transfer",
 }
+
+
+#: The combined results file beside ``index.html``.
+RESULTS_FILE = "results.nc"
+
+#: Wall seconds of each suite at the quick profile, warm JAX cache, measured on
+#: the 2-core development machine under load (README, "A native edge"); the
+#: progress bar's ETA and ``btlt list`` use them, other profiles scale by
+#: :data:`PROFILE_SCALE`.
+ESTIMATED_SECONDS = {
+    "conjugacy": 36.0,
+    "sbc": 25.0,
+    "slip": 40.0,
+    "thresholds": 40.0,
+    "calibration": 30.0,
+    "similarity": 20.0,
+    "novelty": 30.0,
+    "transfer": 30.0,
+}
+
+#: Rough wall-time factor of a profile relative to quick.
+PROFILE_SCALE = {"tiny": 0.2, "quick": 1.0, "paper": 20.0}
 
 
 class ReportError(ValueError):
@@ -175,8 +211,8 @@ def build_report(
     Parameters
     ----------
     out : path
-        The report folder (``index.html``, ``summary.json``, ``<suite>.nc``,
-        ``figures/``).
+        The report folder (``index.html``, ``summary.json``, ``results.nc``,
+        ``<suite>.nc``, ``figures/``).
     profile : {"tiny", "quick", "paper"}
         Sizes: ``tiny`` for smoke tests, ``quick`` (default, within 10 minutes
         on 2 cores), ``paper`` (paper-scale).
@@ -187,7 +223,8 @@ def build_report(
     suites : sequence of str, optional
         A subset of :data:`SUITES` (default all).
     progress : bool
-        Print progress.
+        Show a progress bar over the suites (ETA from :data:`ESTIMATED_SECONDS`)
+        and each suite's own bars.
     scheduler : str, optional
         Address of a Dask scheduler (``"tcp://host:8786"``) to run the suites'
         sweeps on.
@@ -221,8 +258,8 @@ def build_report(
         raise ReportError(f"unknown suite(s) {unknown}; choose from {list(SUITES)}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ReportError(f"seed must be a non-negative integer; got {seed!r}")
-    from btlt_ppl.validation.sweeps import SweepRunner, dask_client
     from btlt_ppl.envs.keys import REWARD_KEYS
+    from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 
     if reward_key not in REWARD_KEYS:
         raise ReportError(f"reward_key must be one of {REWARD_KEYS}; got {reward_key!r}")
@@ -243,22 +280,32 @@ def build_report(
     try:
         start = time.perf_counter()
         outcomes = []
-        with dask_client(scheduler, dask_local) as client:
+        from tqdm import tqdm
+
+        scale = PROFILE_SCALE[profile]
+        estimate = {name: ESTIMATED_SECONDS.get(name, 30.0) * scale for name in names}
+        with dask_client(scheduler, dask_local) as client, tqdm(
+            total=round(sum(estimate.values())),
+            unit="s",
+            desc="btlt report",
+            disable=not progress,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} est. s [{elapsed}<{remaining}]",
+        ) as overall:
             runner = SweepRunner(client=client, store=store, resume=resume, progress=progress)
-            for name in names:
-                if progress:
-                    print(f"[btlt report] {name} ...", flush=True)
+            for i, name in enumerate(names):
+                overall.set_description(f"btlt report [{i + 1}/{len(names)}] {name}")
                 outcomes.append(
                     _run_suite(
                         name, SUITES[name], profile, int(seed), build, progress, runner, reward_key
                     )
                 )
+                overall.update(round(estimate[name]))
                 if progress:
                     o = outcomes[-1]
-                    print(
-                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s",
-                        flush=True,
+                    overall.write(
+                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s"
                     )
+        _write_results_tree(build, [o.name for o in outcomes])
         total = time.perf_counter() - start
         versions = _versions()
         summary = {
@@ -289,6 +336,19 @@ def build_report(
     # Complete: every chunk is merged into its suite's netCDF result.
     shutil.rmtree(store, ignore_errors=True)
     return outcomes
+
+
+def _write_results_tree(build: Path, names: list[str]) -> Path:
+    """``results.nc``: the saved result of every suite as one DataTree, a group per suite."""
+    import xarray as xr
+
+    from btlt_ppl.validation.results import load_result, save_result
+
+    groups = {}
+    for name in names:
+        result = load_result(build / f"{name}.nc")
+        groups[name] = result if isinstance(result, xr.DataTree) else xr.DataTree(result)
+    return save_result(xr.DataTree(children=groups), build / RESULTS_FILE)
 
 
 def _replace_dir(build: Path, out: Path) -> None:
