@@ -22,6 +22,8 @@ def test_correct_posteriors_are_uniform_and_negative_controls_flagged(result):
         "nuts_uniform",
         "task_identity_uniform",
         "exact_misspecified_flagged",
+        "exact_prior_only_flagged",
+        "exact_prior_only_missed_by_parameters",
         "task_identity_misspecified_flagged",
     }
     # Dropping the shrinkage term makes beta' too small, so lambda's draws sit
@@ -56,7 +58,7 @@ def test_same_seed_gives_identical_results(result):
 def test_plots_draw_from_a_saved_result(result, tmp_path):
     loaded = load_result(save_result(result, tmp_path / "sbc.nc"))
     figures = sbc.plot(loaded)
-    assert set(figures) == {f"sbc_{case}" for case in sbc.CASES}
+    assert set(figures) == {f"sbc_{case}" for case in sbc.CASES} | set(sbc.HOW_TO_READ)
     assert all(isinstance(f, matplotlib.figure.Figure) for f in figures.values())
     assert "exact" in sbc.describe(loaded)
 
@@ -68,3 +70,46 @@ def test_plots_draw_from_a_saved_result(result, tmp_path):
 def test_run_rejects_bad_input(kwargs, name):
     with pytest.raises(ValueError, match=name):
         sbc.run(**{"profile": "tiny", **kwargs})
+
+
+def test_log_likelihood_catches_the_prior_only_posterior_that_the_parameters_miss(result):
+    summary = result.to_dataset()
+    p = summary.p_value
+    # The parameters' ranks of prior draws are uniform (exchangeable with a prior truth) ...
+    assert float(p.sel(test="exact_prior_only/M")) > sbc.LEVEL
+    assert float(p.sel(test="exact_prior_only/lambda")) > sbc.LEVEL
+    # ... but the truth explains its own data better than prior draws: its log-likelihood ranks high.
+    assert float(p.sel(test="exact_prior_only/loglik")) <= sbc.LEVEL
+    assert float(summary.mean_pit.sel(test="exact_prior_only/loglik")) > 0.6
+    assert float(p.sel(test="exact/loglik")) > sbc.LEVEL and float(p.sel(test="nuts/loglik")) > sbc.LEVEL
+    # The margins are saved with the checks, for btlt diagnose.
+    assert float(summary.check_threshold.sel(check="exact_uniform")) == sbc.LEVEL
+
+
+def test_log_likelihood_ranks_are_those_of_an_independent_recomputation():
+    # Reference: scipy's normal log-density summed over the rewards, against the suite's sufficient-statistic form.
+    from scipy import stats
+
+    from btlt_ppl.inference.normal_gamma import reward_stats
+
+    rng = np.random.default_rng(3)
+    rewards = rng.normal(0.3, 1.2, size=8)
+    mean, precision = rng.normal(size=50), rng.gamma(3.0, 0.5, size=50)
+    reference = stats.norm.logpdf(rewards[None, :], mean[:, None], 1 / np.sqrt(precision[:, None])).sum(axis=1)
+    ours = np.asarray(sbc.log_likelihood(mean, precision, reward_stats(rewards)))
+    # Equal up to the constant -n/2 log(2 pi) that the rank does not see.
+    np.testing.assert_allclose(ours - 4 * np.log(2 * np.pi), reference, rtol=1e-10)
+
+
+def test_z_and_contraction_of_the_exact_posterior_and_the_prior_only_control(result):
+    exact = result["exact"]["posterior_summary"].to_dataset()
+    prior_only = result["exact_prior_only"]["posterior_summary"].to_dataset()
+    # A calibrated posterior's z has mean 0 and sd 1: 1000 replications give
+    # standard errors 0.032 and about 0.03 (4 of them allowed).
+    assert abs(float(exact.z.sel(quantity="M").mean())) < 0.13
+    assert abs(float(exact.z.sel(quantity="M").std()) - 1) < 0.13
+    # By the law of total variance E[Var(theta | y)] <= Var(theta): the contraction
+    # is positive on average, though a single dataset can widen the posterior of M.
+    assert float(exact.contraction.mean()) > 0.2
+    # The prior learns nothing: contraction 0 exactly.
+    np.testing.assert_allclose(prior_only.contraction.values, 0.0, atol=1e-12)

@@ -26,6 +26,9 @@ case                           sampler                                          
                                posterior (:func:`btlt_ppl.posterior`)
 ``exact_misspecified``         the same without the shrinkage term of          M, lambda
                                :math:`\beta'` (negative control)
+``exact_prior_only``           draws from the prior, ignoring the data          M, lambda
+                               (negative control that only the log-likelihood
+                               catches)
 ``nuts``                       NUTS on :func:`btlt_ppl.models.normal_gamma.     M, lambda
                                normal_gamma_model`, thinned
 ``task_identity``              categorical draws from the exact posterior of    T
@@ -42,9 +45,30 @@ uniformly at random, which makes the rank uniform on :math:`\{0..L\}` under the
 null (Talts et al., section 4.1 on discrete parameters). The task order is the
 library's, an arbitrary but fixed order, which is all the theorem needs.
 
+The normal-gamma cases also rank a data-dependent test quantity (Modrák et
+al. 2023), the log-likelihood of the replication's own rewards,
+
+.. math::
+
+    \ell(M, \lambda) = \frac n2 \log\lambda - \frac\lambda2\left(m_2 + n(\bar r - M)^2\right)
+    \quad (+\,\text{const}),
+
+``loglik``: the rank of :math:`\ell(\tilde M, \tilde\lambda)` among
+:math:`\ell(M_l, \lambda_l)`. Draws from the prior pass the parameters' SBC
+(prior draws and a prior truth are exchangeable), but the truth explains its
+own data better than prior draws do, so its log-likelihood ranks high: the
+check that catches a posterior that ignores the likelihood. The closed-form
+and NUTS cases also save :math:`z = (E[\vartheta \mid y] - \tilde\vartheta)/
+\mathrm{sd}[\vartheta \mid y]` and the contraction
+:math:`1 - \mathrm{Var}[\vartheta \mid y]/\mathrm{Var}[\vartheta]` of M and
+lambda per replication (``posterior_summary``), and :func:`plot` draws the
+views of :mod:`btlt_ppl.validation.sbc_diagnostics`.
+
 Gate: the ``pot_c`` p-value is above ``LEVEL`` = 0.001 for every quantity of
-a correct case (false alarm 0.1 % per quantity, about 0.5 % for the five of
-a run), and below it for some quantity of each negative control.
+a correct case (false alarm 0.1 % per quantity, about 0.8 % for the eight of
+a run), and below it for some quantity of each negative control; the
+prior-only control must pass on M and lambda alone (it is a control of the
+log-likelihood, not of the parameters).
 
 Every replication is vectorised: exact and task cases with ``vmap``
 (``lax.map`` in batches for the task posterior, whose per-replication table is
@@ -56,6 +80,10 @@ References
 S. Talts, M. Betancourt, D. Simpson, A. Vehtari and A. Gelman, "Validating
 Bayesian inference algorithms with simulation-based calibration",
 arXiv:1804.06788, 2018.
+M. Modrák, A. H. Moon, S. Kim, P. Bürkner, N. Huurre, K. Faltejsková,
+A. Gelman and A. Vehtari, "Simulation-based calibration checking for Bayesian
+computation: the choice of test quantities shapes sensitivity", Bayesian
+Analysis, 2023.
 """
 
 from __future__ import annotations
@@ -72,16 +100,25 @@ import xarray as xr
 from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
-from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
+from btlt_ppl.inference.normal_gamma import (
+    NormalGamma,
+    RewardStats,
+    posterior,
+    reward_stats,
+    sample_reward_stats,
+)
 from btlt_ppl.models.normal_gamma import sample_nuts
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior, reward_stats, sample_reward_stats
+from btlt_ppl.validation import sbc_diagnostics as views
 from btlt_ppl.validation.libraries import four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import resolve_sizes
+from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 
 __all__ = [
     "CASES",
+    "HOW_TO_READ",
+    "log_likelihood",
     "LEVEL",
     "OVERCONFIDENCE",
     "PRIOR",
@@ -90,6 +127,7 @@ __all__ = [
     "describe",
     "plot",
     "posterior_without_shrinkage",
+    "prior_only",
     "run",
 ]
 
@@ -110,9 +148,30 @@ OVERCONFIDENCE = 4.0
 BAND_PROB = 0.99
 BAND_SIMULATIONS = 500
 
-CASES = ("exact", "exact_misspecified", "nuts", "task_identity", "task_identity_misspecified")
-_NEGATIVE = ("exact_misspecified", "task_identity_misspecified")
-_QUANTITIES = {"exact": ("M", "lambda"), "nuts": ("M", "lambda"), "task_identity": ("T",)}
+CASES = ("exact", "exact_misspecified", "exact_prior_only", "nuts", "task_identity", "task_identity_misspecified")
+_NEGATIVE = ("exact_misspecified", "exact_prior_only", "task_identity_misspecified")
+_NORMAL_GAMMA = ("M", "lambda", "loglik")
+_QUANTITIES = {case: _NORMAL_GAMMA for case in CASES[:4]} | {case: ("T",) for case in CASES[4:]}
+_SUMMARISED = ("M", "lambda")
+
+#: Bins of the rank histograms: about 20 expected counts per bin in the smallest case.
+_HISTOGRAM_BINS = 20
+
+#: What a reader looks for in each figure of :func:`plot` (shown beside it in the report).
+HOW_TO_READ = {
+    "sbc_rank_histograms": "Bars count the true value's rank among the posterior draws in 20 bins; the grey band "
+    "holds all bins of a calibrated posterior with 99 % probability. A U shape means an over-confident "
+    "posterior, a hump an under-confident one, a slope a biased one; red bars leave the band.",
+    "sbc_ecdf_difference": "The ECDF of the PIT values minus the uniform CDF; a calibrated posterior stays inside "
+    "the grey 99 % simultaneous band everywhere. A curve above zero on the left means the truth ranks low "
+    "(draws too high).",
+    "sbc_coverage_difference": "Coverage of the central posterior intervals minus their nominal level, against the "
+    "level; below zero means intervals too narrow (over-confidence), above zero too wide. The grey band is "
+    "the 99 % simultaneous band.",
+    "sbc_z_contraction": "Each point is a replication: its posterior z-score of the truth against how much the "
+    "posterior contracted from the prior. Calibrated posteriors keep |z| below about 3 (dashed); contraction "
+    "near 0 means the posterior learned nothing from the data (the prior-only control).",
+}
 
 #: ``num_draws`` is L, the posterior draws per replication (ranks in 0..L);
 #: ``num_obs`` the rewards per normal-gamma dataset; NUTS keeps every
@@ -175,6 +234,39 @@ def posterior_without_shrinkage(prior: NormalGamma, stats) -> NormalGamma:
     return NormalGamma((tau * theta + n * rbar) / (tau + n), tau + n, alpha + n / 2, beta + m2 / 2)
 
 
+def prior_only(prior: NormalGamma, stats) -> NormalGamma:
+    r"""The prior for every dataset, :math:`p(\vartheta \mid y) := p(\vartheta)`: the log-likelihood's negative control.
+
+    Its parameter ranks are uniform (prior draws and a prior truth are
+    exchangeable); only a data-dependent test quantity can flag it.
+    """
+    return NormalGamma(*(jnp.broadcast_to(x, jnp.shape(stats.count)) for x in prior))
+
+
+def log_likelihood(mean, precision, stats):
+    r"""Log-likelihood of rewards with statistics :math:`(n, \bar r, m_2)` under :math:`(M, \lambda)`, up to a constant.
+
+    .. math::
+
+        \sum_j \log \mathcal N(r_j; M, 1/\lambda) + \frac n2 \log 2\pi
+        = \frac n2 \log\lambda - \frac\lambda2\left(m_2 + n(\bar r - M)^2\right).
+
+    Parameters
+    ----------
+    mean, precision : array
+        :math:`M` and :math:`\lambda > 0`, broadcasting with the statistics.
+    stats : RewardStats
+        :math:`(n, \bar r, m_2)`.
+    """
+    n, rbar, m2 = stats
+    return 0.5 * n * jnp.log(precision) - 0.5 * precision * (m2 + n * (rbar - mean) ** 2)
+
+
+def _z_contraction(truth, post_mean, post_var, prior_var):
+    """``(z, contraction)`` of one quantity, each ``[..., replication]``."""
+    return (post_mean - truth) / jnp.sqrt(post_var), 1 - post_var / prior_var
+
+
 def _simulate_rewards(key, prior: NormalGamma, num_obs: int):
     """``(M, lambda, rewards)`` from the normal-gamma model of SPEC section 2."""
     key_lambda, key_mean, key_obs = jax.random.split(key, 3)
@@ -199,7 +291,13 @@ def _ranks(true_values, draws):
 
 @partial(jax.jit, static_argnames=("posterior_fns", "num_replications", "num_obs", "num_draws"))
 def _exact_ranks(key, prior, posterior_fns, num_replications, num_obs, num_draws):
-    """Ranks ``[fns, replications, (M, lambda)]``; every posterior sees the same datasets."""
+    r"""Ranks ``[fns, replications, (M, lambda, loglik)]``, z and contraction ``[fns, replications, (M, lambda)]``.
+
+    Every posterior sees the same datasets. The closed-form moments are those
+    of SPEC section 2: :math:`E[M] = \theta'`, :math:`\mathrm{Var}[M] =
+    \beta'/(\tau'(\alpha' - 1))`, :math:`E[\lambda] = \alpha'/\beta'`,
+    :math:`\mathrm{Var}[\lambda] = \alpha'/\beta'^2`.
+    """
     key_data, key_post = jax.random.split(key)
     keys = jax.random.split(key_data, num_replications)
     mean, precision, rewards = jax.vmap(lambda k: _simulate_rewards(k, prior, num_obs))(keys)
@@ -208,7 +306,17 @@ def _exact_ranks(key, prior, posterior_fns, num_replications, num_obs, num_draws
     # One gamma call over [fns, replications, L] vectorises the rejection
     # sampler (and compiles once) where a vmap per replication or posterior would not.
     draws = _normal_gamma_draws(key_post, post, (len(posterior_fns), num_replications, num_draws))
-    return jnp.stack([jnp.sum(d < t[:, None], axis=-1) for t, d in zip((mean, precision), draws)], axis=-1)
+    per_draw = RewardStats(*(x[:, None] for x in stats))
+    loglik_draws = log_likelihood(*draws, per_draw)
+    loglik_true = log_likelihood(mean, precision, stats)
+    ranks = jnp.stack(
+        [jnp.sum(d < t[:, None], axis=-1) for t, d in zip((mean, precision, loglik_true), (*draws, loglik_draws))],
+        axis=-1,
+    )
+    theta, tau, alpha, beta = (x[..., 0] for x in post)
+    z_m, s_m = _z_contraction(mean, theta, beta / (tau * (alpha - 1)), prior.beta / (prior.tau * (prior.alpha - 1)))
+    z_l, s_l = _z_contraction(precision, alpha / beta, alpha / beta**2, prior.alpha / prior.beta**2)
+    return ranks, jnp.stack([z_m, z_l], axis=-1), jnp.stack([s_m, s_l], axis=-1)
 
 
 @partial(jax.jit, static_argnames=("num_obs", "num_draws", "num_warmup", "thin"))
@@ -220,7 +328,14 @@ def _nuts_ranks(keys, prior, num_obs, num_draws, num_warmup, thin):
             key_post, prior, rewards, num_warmup=num_warmup, num_samples=num_draws * thin, num_chains=1
         )
         draws = (samples["mean"][0, ::thin], samples["precision"][0, ::thin])
-        return _ranks((mean, precision), draws), jnp.sum(samples["diverging"])
+        stats = reward_stats(rewards)
+        loglik = (log_likelihood(mean, precision, stats), log_likelihood(*draws, stats))
+        ranks = _ranks((mean, precision, loglik[0]), (*draws, loglik[1]))
+        prior_var = (prior.beta / (prior.tau * (prior.alpha - 1)), prior.alpha / prior.beta**2)
+        z, contraction = zip(
+            *(_z_contraction(t, jnp.mean(d), jnp.var(d), v) for t, d, v in zip((mean, precision), draws, prior_var))
+        )
+        return ranks, jnp.sum(samples["diverging"]), jnp.stack(z), jnp.stack(contraction)
 
     return jax.vmap(one)(keys)
 
@@ -275,17 +390,22 @@ def _pvalues(pit: xr.Dataset) -> xr.Dataset:
     return p_values
 
 
-def _case_tree(key, ranks: np.ndarray, quantities, num_draws: int) -> xr.DataTree:
+def _case_tree(key, ranks: np.ndarray, quantities, num_draws: int, summary=None) -> xr.DataTree:
     dims = ("replication",)
     ranks = np.asarray(ranks)
     pit = _pit(key, ranks, num_draws)
     attrs = {"num_draws": num_draws}
-    return xr.DataTree.from_dict(
-        {
-            "prior_sbc": xr.Dataset({q: (dims, ranks[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
-            "pit": xr.Dataset({q: (dims, pit[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
-        }
-    )
+    nodes = {
+        "prior_sbc": xr.Dataset({q: (dims, ranks[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
+        "pit": xr.Dataset({q: (dims, pit[:, j]) for j, q in enumerate(quantities)}, attrs=attrs),
+    }
+    if summary is not None:
+        z, contraction = (np.asarray(x) for x in summary)
+        nodes["posterior_summary"] = xr.Dataset(
+            {"z": (("replication", "quantity"), z), "contraction": (("replication", "quantity"), contraction)},
+            coords={"quantity": list(_SUMMARISED)},
+        )
+    return xr.DataTree.from_dict(nodes)
 
 
 def _check_sizes(profile: str, overrides: dict) -> dict:
@@ -308,13 +428,15 @@ def _prior() -> NormalGamma:
 def _nuts_chunk(case, replications, seed, sizes) -> xr.Dataset:
     """NUTS ranks of ``replications`` (key ``fold_in(key_nuts, j)``): the chunk function of the NUTS sweep."""
     keys = replication_keys(_root_keys(seed)[1], jnp.asarray(replications))
-    ranks, divergent = _nuts_ranks(
+    ranks, divergent, z, contraction = _nuts_ranks(
         keys, _prior(), sizes["num_obs"], sizes["num_draws"], sizes["nuts_warmup"], sizes["nuts_thin"]
     )
     return xr.Dataset(
         {
             "rank": (("replication", "quantity"), np.asarray(ranks)),
             "divergent": ("replication", np.asarray(divergent)),
+            "z": (("replication", "summarised"), np.asarray(z)),
+            "contraction": (("replication", "summarised"), np.asarray(contraction)),
         }
     )
 
@@ -379,17 +501,18 @@ def run(
     num_draws = sizes["num_draws"]
 
     key_exact, _, _, key_pit = _root_keys(seed)
-    ranks = {}
+    ranks, summaries = {}, {}
     with tqdm(total=3, desc="sbc", disable=not progress) as bar:
-        exact = _exact_ranks(
+        exact, z, contraction = _exact_ranks(
             key_exact,
             prior,
-            (posterior, posterior_without_shrinkage),
+            (posterior, posterior_without_shrinkage, prior_only),
             sizes["num_exact"],
             sizes["num_obs"],
             num_draws,
         )
-        ranks["exact"], ranks["exact_misspecified"] = np.asarray(exact)
+        for j, case in enumerate(CASES[:3]):
+            ranks[case], summaries[case] = np.asarray(exact[j]), (z[j], contraction[j])
         bar.update()
         nuts = runner(
             Sweep(
@@ -402,6 +525,7 @@ def run(
             )
         )
         ranks["nuts"], divergent = nuts["rank"].values, nuts["divergent"].values
+        summaries["nuts"] = (nuts["z"].values, nuts["contraction"].values)
         bar.update()
         task_cases = ("task_identity", "task_identity_misspecified")
         task = runner(
@@ -422,16 +546,24 @@ def run(
 
     nodes, tests, p_values, mean_pits = {}, [], [], []
     for j, case in enumerate(CASES):
-        quantities = _QUANTITIES[case.removesuffix("_misspecified")]
-        nodes[case] = tree = _case_tree(jax.random.fold_in(key_pit, j), ranks[case], quantities, num_draws)
+        quantities = _QUANTITIES[case]
+        nodes[case] = tree = _case_tree(
+            jax.random.fold_in(key_pit, j), ranks[case], quantities, num_draws, summaries.get(case)
+        )
         pv = _pvalues(tree["pit"].to_dataset())
         tests += [f"{case}/{q}" for q in quantities]
         p_values += [float(pv[q]) for q in quantities]
         mean_pits += [float(tree["pit"][q].mean()) for q in quantities]
 
     p_by_case = {case: [p for t, p in zip(tests, p_values) if t.split("/")[0] == case] for case in CASES}
-    checks = {f"{case}_uniform": min(p_by_case[case]) > LEVEL for case in CASES if case not in _NEGATIVE} | {
-        f"{case}_flagged": min(p_by_case[case]) <= LEVEL for case in _NEGATIVE
+    parameters_only = min(p for t, p in zip(tests, p_values) if t in ("exact_prior_only/M", "exact_prior_only/lambda"))
+    margins = {f"{case}_uniform": (min(p_by_case[case]), LEVEL) for case in CASES if case not in _NEGATIVE} | {
+        f"{case}_flagged": (min(p_by_case[case]), LEVEL) for case in _NEGATIVE
+    }
+    margins["exact_prior_only_missed_by_parameters"] = (parameters_only, LEVEL)
+    checks = {
+        name: (value > bound if not name.endswith("_flagged") else value <= bound)
+        for name, (value, bound) in margins.items()
     }
     data_vars = {
         "p_value": (("test",), np.array(p_values)),
@@ -449,7 +581,9 @@ def run(
         uniformity_test="arviz_stats pot_c on randomised PIT (r + v)/(L + 1)",
         **sizes,
     )
-    summary = make_result("sbc", data_vars, checks, settings, coords={"test": tests, "case": list(CASES)})
+    summary = make_result(
+        "sbc", data_vars, checks, settings, coords={"test": tests, "case": list(CASES)}, margins=margins
+    )
     return xr.DataTree.from_dict({"/": summary, **{case: tree for case, tree in nodes.items()}})
 
 
@@ -476,7 +610,54 @@ def plot(result: xr.DataTree) -> dict:
         fig = pc.viz["figure"].item()
         fig.suptitle(f"SBC {case}: PIT-ECDF minus uniform, {num} replications, {BAND_PROB:.0%} band", y=1.04)
         figures[f"sbc_{case}"] = fig
+    figures |= _calibration_views(result)
     return figures
+
+
+def _calibration_views(result: xr.DataTree) -> dict:
+    """Rank histograms, ECDF and coverage differences, z against contraction: one figure each, a row per case."""
+    import matplotlib.pyplot as plt
+
+    width = max(len(q) for q in _QUANTITIES.values())
+    shape = dict(nrows=len(CASES), ncols=width, figsize=(3.0 * width, 1.9 * len(CASES)), squeeze=False)
+    out = {}
+    for name, view in (
+        ("sbc_rank_histograms", "hist"),
+        ("sbc_ecdf_difference", "ecdf"),
+        ("sbc_coverage_difference", "coverage"),
+    ):
+        fig, axes = plt.subplots(**shape)
+        for row, case in zip(axes, CASES):
+            ranks = result[case]["prior_sbc"].to_dataset()
+            pit = result[case]["pit"].to_dataset()
+            num_draws = int(ranks.attrs["num_draws"])
+            if view == "hist":
+                bins = min(_HISTOGRAM_BINS, num_draws + 1)
+                hists = {q: views.rank_histogram(ranks[q].values, num_draws, bins, BAND_PROB) for q in ranks.data_vars}
+                views.draw_rank_histograms(row, hists, case)
+            elif view == "ecdf":
+                bands = {q: views.ecdf_difference(pit[q].values, BAND_PROB, BAND_SIMULATIONS) for q in pit.data_vars}
+                views.draw_lines(row, bands, case, "PIT")
+            else:
+                bands = {q: views.coverage_difference(pit[q].values, BAND_PROB, BAND_SIMULATIONS) for q in pit.data_vars}
+                views.draw_lines(row, bands, case, "central interval level")
+            for ax in row[len(ranks.data_vars) :]:
+                ax.set_axis_off()
+        fig.suptitle(f"SBC {name.removeprefix('sbc_').replace('_', ' ')} ({BAND_PROB:.0%} simultaneous bands)")
+        fig.tight_layout()
+        out[name] = fig
+    summarised = [case for case in CASES if "posterior_summary" in result[case].children]
+    fig, axes = plt.subplots(
+        nrows=len(summarised), ncols=len(_SUMMARISED), figsize=(6, 1.9 * len(summarised)), squeeze=False
+    )
+    for row, case in zip(axes, summarised):
+        ds = result[case]["posterior_summary"].to_dataset()
+        pairs = {q: (ds.z.sel(quantity=q).values, ds.contraction.sel(quantity=q).values) for q in _SUMMARISED}
+        views.draw_z_contraction(row, pairs, case)
+    fig.suptitle("SBC posterior z-score against contraction")
+    fig.tight_layout()
+    out["sbc_z_contraction"] = fig
+    return out
 
 
 def describe(result: xr.DataTree) -> str:
@@ -495,5 +676,6 @@ def describe(result: xr.DataTree) -> str:
         + f". {verdict}. The correct posteriors (exact, NUTS, and the exact task posterior of the "
         "generative task-identity model on rewards simulated from it) should be uniform; the "
         "posterior without the shrinkage term and the task posterior with "
-        f"{settings['overconfidence']:g}x the rewards must be flagged."
+        f"{settings['overconfidence']:g}x the rewards must be flagged. The prior-only control passes on M and "
+        "lambda and must be caught by the log-likelihood test quantity (loglik)."
     )
