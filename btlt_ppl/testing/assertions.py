@@ -10,7 +10,8 @@ and for checking the false-alarm rate over many replications.
 ========================  =====================================  ============================
 assertion                 null hypothesis                        test
 ========================  =====================================  ============================
-:func:`assert_matches_mcmc`  MCMC means equal the exact values  z with ArviZ MCSE against Student-t, Bonferroni
+:func:`assert_matches_mcmc`  MCMC means, sds and quantiles      z with ArviZ MCSE against Student-t, Bonferroni
+                             equal the exact values
 :func:`assert_sbc_uniform`   SBC ranks are uniform              chi-square on bins, Monte Carlo p, Bonferroni
 :func:`assert_coverage`      intervals cover at rate ``level``  exact two-sided binomial
 ========================  =====================================  ============================
@@ -103,10 +104,12 @@ class McmcTest(NamedTuple):
     Parameters
     ----------
     names : tuple of str
-        ``"var"`` or ``"var[i, j]"`` per quantity.
+        ``"var"`` or ``"var[i, j]"`` per mean, ``"sd(var)"`` per standard
+        deviation, ``"q0.9(var)"`` per quantile.
     exact, estimate, mcse, ess : array
-        The exact value, the MCMC mean, its Monte-Carlo standard error and the
-        effective sample size of the mean (both from ArviZ).
+        The exact value, the MCMC estimate (mean, standard deviation or
+        quantile), its Monte-Carlo standard error and its effective sample
+        size (both from ArviZ, ``method="mean"``, ``"sd"`` or ``"quantile"``).
     z : array
         :math:`(\hat q - q) / \mathrm{MCSE}`.
     dof : array
@@ -169,12 +172,44 @@ def _exact_arrays(exact, names) -> dict[str, np.ndarray]:
     return {"x": np.asarray(exact, dtype=float)}
 
 
-def mcmc_z_test(
-    exact, samples, *, alpha: float = DEFAULT_ALPHA, sample_dims=("chain", "draw")
-) -> McmcTest:
-    r"""z-test of MCMC means against exact values, with the MCSE from ArviZ and a Student-t reference.
+def _check_quantiles(quantiles) -> dict:
+    if quantiles is None:
+        return {}
+    if not isinstance(quantiles, Mapping):
+        raise TypeError("quantiles must map probabilities to exact quantiles, e.g. {0.9: {'mean': 1.28}}")
+    for prob in quantiles:
+        if isinstance(prob, bool) or not isinstance(prob, (int, float, np.floating)) or not 0 < prob < 1:
+            raise ValueError(f"quantiles keys must be probabilities in (0, 1); got {prob!r}")
+    return dict(quantiles)
 
-    For each compared scalar quantity :math:`q` with exact value :math:`q_0`,
+
+def _estimates(draws: np.ndarray, statistic: str, prob):
+    """MCMC estimate, ArviZ MCSE and ESS of one statistic, each of the sample shape."""
+    method = {"mean": "mean", "sd": "sd"}.get(statistic, "quantile")
+    if statistic == "mean":
+        estimate = draws.mean(axis=(0, 1))
+    elif statistic == "sd":
+        estimate = draws.std(axis=(0, 1), ddof=1)
+    else:
+        estimate = np.quantile(draws.reshape(-1, *draws.shape[2:]), prob, axis=0)
+    mcse = np.asarray(az.mcse(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
+    ess = np.asarray(az.ess(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
+    return estimate, mcse, ess
+
+
+def mcmc_z_test(
+    exact,
+    samples,
+    *,
+    sd=None,
+    quantiles=None,
+    alpha: float = DEFAULT_ALPHA,
+    sample_dims=("chain", "draw"),
+) -> McmcTest:
+    r"""z-test of MCMC means, sds and quantiles against exact values, with ArviZ's MCSE and a Student-t reference.
+
+    For each compared scalar quantity :math:`q` (a mean, a standard deviation
+    or a quantile of one variable) with exact value :math:`q_0`,
 
     .. math::
 
@@ -182,10 +217,12 @@ def mcmc_z_test(
         \text{pass iff } 2 P(t_\nu > |z|) \ge \frac{\alpha}{m}, \qquad
         \nu = \frac{\mathrm{ESS}}{3.5},
 
-    with :math:`\hat q` the mean of the draws, the MCSE and ESS of
-    ``arviz.mcse`` and ``arviz.ess`` (``method="mean"``, autocorrelation-aware)
-    and :math:`m` the number of quantities (Bonferroni: the family-wise
-    false-alarm rate is at most :math:`\alpha`). The Student-t accounts for
+    with :math:`\hat q` the mean, standard deviation (``ddof=1``) or
+    quantile of the draws, the MCSE and ESS of ``arviz.mcse`` and
+    ``arviz.ess`` with the matching ``method`` (``"mean"``, ``"sd"``,
+    ``"quantile"`` with ``prob``; autocorrelation-aware) and :math:`m` the
+    number of quantities (Bonferroni: the family-wise false-alarm rate is at
+    most :math:`\alpha`). The Student-t accounts for
     the noise of the estimated MCSE, which a normal reference ignores
     (:data:`MCSE_DOF_DIVISOR` records the measurement behind :math:`\nu`); the
     rate holds when the MCMC central limit theorem does, from an ESS of about
@@ -193,11 +230,16 @@ def mcmc_z_test(
 
     Parameters
     ----------
-    exact : float, array or mapping
-        Exact values. With array ``samples``, a scalar or an array that
+    exact : float, array, mapping or None
+        Exact means. With array ``samples``, a scalar or an array that
         broadcasts to the sample shape ``samples.shape[2:]``; with a mapping
         or Dataset of samples, a mapping ``{name: value}`` naming the
-        variables to compare (the others are ignored).
+        variables to compare (the others are ignored). ``None`` compares no
+        means.
+    sd : same form as ``exact``, optional
+        Exact posterior standard deviations.
+    quantiles : mapping of float to the form of ``exact``, optional
+        ``{prob: exact quantiles}``, e.g. ``{0.05: {"mean": -1.6}, 0.95: {"mean": 1.6}}``.
     samples : array, mapping, xarray.Dataset or xarray.DataTree
         Draws of shape ``[chain, draw, *shape]``: an array, ``{name: array}``
         (e.g. ``MCMC.get_samples(group_by_chain=True)``), a Dataset with the
@@ -216,40 +258,24 @@ def mcmc_z_test(
     ------
     ValueError
         For ``alpha`` outside (0, 1), fewer than 4 draws, non-finite draws or
-        exact values, a shape that does not broadcast, or a quantity whose
-        draws are constant (MCSE 0).
+        exact values, a shape that does not broadcast, a quantity whose
+        draws are constant (MCSE 0), a quantile probability outside (0, 1),
+        or nothing to compare.
+    TypeError
+        When ``quantiles`` is not a mapping.
     """
     alpha = _check_alpha(alpha)
     arrays = _sample_arrays(samples, tuple(sample_dims))
-    exact_arrays = _exact_arrays(exact, list(arrays))
+    wanted = [("mean", None, exact), ("sd", None, sd)]
+    wanted += [("quantile", prob, value) for prob, value in _check_quantiles(quantiles).items()]
+    wanted = [(stat, prob, value) for stat, prob, value in wanted if value is not None]
+    if not wanted:
+        raise ValueError("give at least one of exact, sd and quantiles to compare")
     names, rows = [], []
-    for name, value in exact_arrays.items():
-        draws = arrays[name]
-        if draws.ndim < 2 or draws.shape[1] < _MIN_DRAWS:
-            raise ValueError(
-                f"samples[{name!r}] must have shape [chain, draw, ...] with at least {_MIN_DRAWS} draws; "
-                f"got shape {draws.shape}"
-            )
-        if not np.all(np.isfinite(draws)) or not np.all(np.isfinite(value)):
-            raise ValueError(f"samples[{name!r}] and exact[{name!r}] must be finite")
-        try:
-            value = np.broadcast_to(value, draws.shape[2:])
-        except ValueError:
-            raise ValueError(
-                f"exact[{name!r}] of shape {value.shape} does not broadcast to the sample shape "
-                f"{draws.shape[2:]}"
-            ) from None
-        mcse = np.asarray(az.mcse(draws, method="mean"), dtype=float).reshape(value.shape)
-        ess = np.asarray(az.ess(draws, method="mean"), dtype=float).reshape(value.shape)
-        estimate = draws.mean(axis=(0, 1))
-        for index in np.ndindex(value.shape):
-            label = _label(name, index)
-            if not mcse[index] > 0:
-                raise ValueError(
-                    f"samples of {label} are constant: the MCSE is 0 and no z-test exists"
-                )
-            names.append(label)
-            rows.append((value[index], estimate[index], mcse[index], ess[index]))
+    for statistic, prob, values in wanted:
+        names_rows = _compare(arrays, _exact_arrays(values, list(arrays)), statistic, prob)
+        names += names_rows[0]
+        rows += names_rows[1]
     exact_v, estimate_v, mcse_v, ess_v = (np.array(col, dtype=float) for col in zip(*rows))
     z = (estimate_v - exact_v) / mcse_v
     dof = np.maximum(ess_v / MCSE_DOF_DIVISOR, 1.0)
@@ -270,15 +296,59 @@ def mcmc_z_test(
     )
 
 
+def _compare(arrays, exact_arrays, statistic, prob):
+    """Names and ``(exact, estimate, mcse, ess)`` rows of one statistic of every named variable."""
+    names, rows = [], []
+    for name, value in exact_arrays.items():
+        draws = arrays[name]
+        if draws.ndim < 2 or draws.shape[1] < _MIN_DRAWS:
+            raise ValueError(
+                f"samples[{name!r}] must have shape [chain, draw, ...] with at least {_MIN_DRAWS} draws; "
+                f"got shape {draws.shape}"
+            )
+        if not np.all(np.isfinite(draws)) or not np.all(np.isfinite(value)):
+            raise ValueError(f"samples[{name!r}] and exact[{name!r}] must be finite")
+        try:
+            value = np.broadcast_to(value, draws.shape[2:])
+        except ValueError:
+            raise ValueError(
+                f"exact[{name!r}] of shape {value.shape} does not broadcast to the sample shape "
+                f"{draws.shape[2:]}"
+            ) from None
+        estimate, mcse, ess = _estimates(draws, statistic, prob)
+        for index in np.ndindex(value.shape):
+            label = _label(name, index)
+            if statistic == "sd":
+                label = f"sd({label})"
+            elif statistic == "quantile":
+                label = f"q{prob:g}({label})"
+            if not mcse[index] > 0:
+                raise ValueError(
+                    f"samples of {label} are constant: the MCSE is 0 and no z-test exists"
+                )
+            names.append(label)
+            rows.append((value[index], estimate[index], mcse[index], ess[index]))
+    return names, rows
+
+
+def _kind(name: str) -> str:
+    """``"sd"``, ``"quantile"`` or ``"mean"``: which estimate a quantity name of :func:`mcmc_z_test` holds."""
+    if name.startswith("sd("):
+        return "sd"
+    return "quantile" if name.startswith("q") and "(" in name and name[1:2].isdigit() else "mean"
+
+
 def assert_matches_mcmc(
     exact,
     samples,
     *,
+    sd=None,
+    quantiles=None,
     alpha: float = DEFAULT_ALPHA,
     sample_dims=("chain", "draw"),
     err_msg: str = "",
 ) -> McmcTest:
-    r"""Assert that MCMC means agree with exact values within their Monte-Carlo error.
+    r"""Assert that MCMC means, sds and quantiles agree with exact values within their Monte-Carlo error.
 
     The test of :func:`mcmc_z_test` (see there for the arguments and the
     formula): fails with probability at most ``alpha`` when the sampler is
@@ -302,19 +372,19 @@ def assert_matches_mcmc(
     >>> assert_matches_mcmc(1.0, draws).passed
     True
     """
-    result = mcmc_z_test(exact, samples, alpha=alpha, sample_dims=sample_dims)
+    result = mcmc_z_test(exact, samples, sd=sd, quantiles=quantiles, alpha=alpha, sample_dims=sample_dims)
     if not result.passed:
         level = result.alpha / len(result.names)
         bad = np.flatnonzero(result.p_value < level)
         lines = [
-            f"  {result.names[i]}: expected {result.exact[i]:.6g}, MCMC mean {result.estimate[i]:.6g}, "
+            f"  {result.names[i]}: expected {result.exact[i]:.6g}, MCMC {_kind(result.names[i])} {result.estimate[i]:.6g}, "
             f"off by {result.estimate[i] - result.exact[i]:+.3g} = {result.z[i]:+.2f} MCSE "
             f"(|z| > {result.threshold[i]:.2f}; MCSE {result.mcse[i]:.3g}, ESS {result.ess[i]:.0f}, "
             f"p = {result.p_value[i]:.2g})"
             for i in bad
         ]
         _fail(
-            f"MCMC means do not match the exact values: {bad.size} of {len(result.names)} quantities "
+            f"MCMC estimates do not match the exact values: {bad.size} of {len(result.names)} quantities "
             f"have p < {level:.2g} (family-wise false-alarm rate {result.alpha:g}, Bonferroni)",
             lines,
             err_msg,
@@ -362,8 +432,25 @@ def _check_int(name: str, value, low: int) -> int:
     return int(value)
 
 
+def _simuk_ranks(ranks) -> dict[str, np.ndarray]:
+    """``{name: [num_sims, ...]}`` from simuk's ``SBC.simulations`` (group ``prior_sbc`` or ``posterior_sbc``)."""
+    if isinstance(ranks, xr.DataTree):
+        groups = [g for g in ("prior_sbc", "posterior_sbc") if g in ranks.children]
+        if not groups:
+            raise ValueError("ranks is a DataTree without a 'prior_sbc' or 'posterior_sbc' group (simuk's output)")
+        ranks = ranks[groups[0]].to_dataset()
+    sample = [d for d in ("chain", "draw") if d in ranks.dims]
+    out = {}
+    for name, value in ranks.data_vars.items():
+        value = value.stack(simulation=sample).transpose("simulation", ...) if sample else value
+        out[str(name)] = value.values
+    return out
+
+
 def _rank_arrays(ranks) -> tuple[list[str], np.ndarray]:
-    """Names and a ``[num_sims, num_params]`` integer array from an array or a mapping."""
+    """Names and a ``[num_sims, num_params]`` integer array from an array, a mapping or simuk's output."""
+    if isinstance(ranks, (xr.DataTree, xr.Dataset)):
+        ranks = _simuk_ranks(ranks)
     if isinstance(ranks, Mapping):
         columns = {str(k): np.asarray(v) for k, v in ranks.items()}
         shapes = {np.shape(v)[0] if np.ndim(v) else None for v in columns.values()}
@@ -454,9 +541,11 @@ def sbc_uniformity_test(
 
     Parameters
     ----------
-    ranks : array of int or mapping
-        ``[num_sims, *param_shape]`` ranks in ``[0, num_draws]``, or a mapping
-        ``{name: [num_sims, ...]}``.
+    ranks : array of int, mapping, xarray.Dataset or xarray.DataTree
+        ``[num_sims, *param_shape]`` ranks in ``[0, num_draws]``, a mapping
+        ``{name: [num_sims, ...]}``, or simuk's ``SBC.simulations`` (a
+        DataTree whose ``prior_sbc`` or ``posterior_sbc`` group holds ranks
+        over ``chain`` and ``draw``, both stacked into the simulations).
     num_draws : int
         :math:`L \ge 1`, the posterior draws per simulation.
     num_bins : int, optional

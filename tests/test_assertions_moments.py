@@ -1,0 +1,46 @@
+"""assert_matches_mcmc on standard deviations and quantiles, with ArviZ's MCSE for each."""
+
+import arviz as az
+import numpy as np
+import pytest
+from scipy import stats
+
+from btlt_ppl.testing import assert_matches_mcmc, mcmc_z_test
+
+# Independent normal draws N(1, 2^2): exact mean, sd and quantiles from scipy.
+DRAWS = np.random.default_rng(11).normal(1.0, 2.0, size=(2, 2000))
+QUANTILES = {p: {"x": stats.norm.ppf(p, 1.0, 2.0)} for p in (0.05, 0.5, 0.95)}
+
+
+def test_correct_sd_and_quantiles_pass_with_arviz_mcse():
+    result = assert_matches_mcmc({"x": 1.0}, {"x": DRAWS}, sd={"x": 2.0}, quantiles=QUANTILES)
+    assert result.names == ("x", "sd(x)", "q0.05(x)", "q0.5(x)", "q0.95(x)")
+    # The MCSEs are ArviZ's, method by method.
+    np.testing.assert_allclose(result.mcse[1], az.mcse(DRAWS, method="sd"))
+    np.testing.assert_allclose(result.mcse[4], az.mcse(DRAWS, method="quantile", prob=0.95))
+    np.testing.assert_allclose(result.estimate[1], DRAWS.std(ddof=1))
+    np.testing.assert_allclose(result.estimate[4], np.quantile(DRAWS, 0.95))
+
+
+def test_a_sampler_with_the_right_mean_and_the_wrong_spread_passes_on_means_and_fails_on_sd():
+    # Planted bug: draws 25 % too wide. The mean test cannot see it (the z of
+    # the mean is noise), the sd and tail quantiles are many MCSE off.
+    wide = 1.0 + 1.25 * (DRAWS - 1.0)
+    assert mcmc_z_test({"x": 1.0}, {"x": wide}).passed
+    with pytest.raises(AssertionError, match=r"sd\(x\): expected 2, MCMC sd 2\.[45]"):
+        assert_matches_mcmc({"x": 1.0}, {"x": wide}, sd={"x": 2.0})
+    with pytest.raises(AssertionError, match=r"q0\.95\(x\)"):
+        assert_matches_mcmc(None, {"x": wide}, quantiles=QUANTILES)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"quantiles": {1.5: {"x": 0.0}}}, ValueError, "probabilities in \\(0, 1\\)"),
+        ({"quantiles": [0.5]}, TypeError, "quantiles must map"),
+        ({}, ValueError, "at least one of exact, sd and quantiles"),
+    ],
+)
+def test_bad_quantile_arguments_raise(kwargs, error, message):
+    with pytest.raises(error, match=message):
+        mcmc_z_test(None, {"x": DRAWS}, **kwargs)
