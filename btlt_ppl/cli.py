@@ -205,4 +205,4 @@ def list_suites() -> None:
         lines.append(f"| {name} | {getattr(module, 'TITLE', name)} | {profiles} | " + " | ".join(cells) + " |")
     lines.append("| all | | | " + " | ".join(f"~{total[p]:.0f} s" for p in build.PROFILES) + " |")
     typer.echo("\n".join(lines))
-    typer.echo("Estimates: quick measured with a warm JAX cache on 2 shared cores; tiny and paper scaled from it.")
+    typer.echo("Estimates: quick from the README's measured quick run (2-core machine); tiny and paper are rough scalings of it.")

@@ -141,3 +141,25 @@ def test_cli_turns_on_the_persistent_cache_in_the_user_cache_folder(tmp_path, mo
     assert runner.invoke(cli.app, ["--no-cache", "list"]).exit_code == 0
     assert [name for name, _ in calls] == ["jax_enable_x64"]
     assert jax.config.jax_enable_x64
+
+
+def test_page_opens_with_the_verdict_links_checks_to_formulas_explains_plots_and_loads_nothing(tmp_path, monkeypatch):
+    import re
+
+    import matplotlib.pyplot as plt
+
+    ok = make_result("demo", {"x": ((), 1.0)}, {"x_is_fine": True, "y_is_fine": False}, {})
+    _suite(monkeypatch, {"case": ok})
+    module = sys.modules["diagnose_suite"]
+    module.__doc__ = "Demo suite.\n\n.. math::\n\n    z = (x - 1) / s\n"
+    module.plot = lambda result: {"line": plt.subplots()[0]}
+    module.HOW_TO_READ = {"line": "Look for the line."}
+    out = tmp_path / "rep"
+    runner.invoke(cli.app, ["report", "--out", str(out), "--profile", "tiny", "--quiet"])
+    page = (out / "index.html").read_text()
+    assert page.index("<h2>Verdict</h2>") < page.index("<h2>Every check</h2>")
+    assert "case/y_is_fine</td>" in page  # the failing check is named in the verdict table
+    assert "<a href='#formula-demo'" in page and "id='formula-demo'" in page and "z = (x - 1) / s" in page
+    assert "How to read this.</b> Look for the line." in page
+    assert 'name="viewport"' in page
+    assert not re.search(r"""(src|href)\s*=\s*['"]?(https?:)?//""", page) and "@import" not in page

@@ -44,7 +44,6 @@ from arviz_base import from_dict
 from scipy import stats
 from tqdm import tqdm
 
-from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     expected_variance,
@@ -55,13 +54,15 @@ from btlt_ppl.inference.normal_gamma import (
     precision_variance,
     reward_stats,
 )
-from btlt_ppl.validation.results import make_result
+from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
+from btlt_ppl.validation.results import make_result
 from btlt_ppl.validation.task_identity import CASES as TASK_IDENTITY_CASES
 from btlt_ppl.validation.task_identity import task_identity_conjugacy
 
 __all__ = [
     "DEFAULT_PRIOR",
+    "HOW_TO_READ",
     "KS_LEVEL",
     "QUANTITIES",
     "SIZES",
@@ -304,6 +305,13 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     if profile not in SIZES:
         raise ValueError(f"profile must be one of {tuple(SIZES)}; got {profile!r}")
     return run_conjugacy(seed, progress=progress, **{**SIZES[profile], **overrides})
+
+
+#: What a reader looks for in each figure of :func:`plot`.
+HOW_TO_READ = {
+    "z_scores": "One bar per closed-form quantity and case: (MCMC estimate - exact) / MCSE. Bars inside the dashed "
+    "lines at |z| = 4 agree within Monte Carlo error; a red bar is a closed form (or sampler) that disagrees.",
+}
 
 
 def plot(result: xr.DataTree) -> dict:

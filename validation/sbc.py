@@ -118,13 +118,13 @@ from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 __all__ = [
     "CASES",
     "HOW_TO_READ",
-    "log_likelihood",
     "LEVEL",
     "OVERCONFIDENCE",
     "PRIOR",
     "SIZES",
     "TITLE",
     "describe",
+    "log_likelihood",
     "plot",
     "posterior_without_shrinkage",
     "prior_only",
@@ -171,6 +171,10 @@ HOW_TO_READ = {
     "sbc_z_contraction": "Each point is a replication: its posterior z-score of the truth against how much the "
     "posterior contracted from the prior. Calibrated posteriors keep |z| below about 3 (dashed); contraction "
     "near 0 means the posterior learned nothing from the data (the prior-only control).",
+} | {
+    f"sbc_{case}": "ArviZ's PIT-ECDF minus the uniform CDF for this case, one panel per quantity, with the grey "
+    "99 % simultaneous band; marked points drive the pot_c p-value that gates the check."
+    for case in CASES
 }
 
 #: ``num_draws`` is L, the posterior draws per replication (ranks in 0..L);

@@ -72,22 +72,22 @@ SUITES = {
 #: The combined results file beside ``index.html``.
 RESULTS_FILE = "results.nc"
 
-#: Wall seconds of each suite at the quick profile, warm JAX cache, measured on
-#: the 2-core development machine under load (README, "A native edge"); the
-#: progress bar's ETA and ``btlt list`` use them, other profiles scale by
-#: :data:`PROFILE_SCALE`.
+#: Wall seconds of each suite at the quick profile, seed 0, from the quick run
+#: that the README's Quick start tabulates (2-core machine); the progress bar's
+#: ETA and ``btlt list`` use them, and other profiles scale by :data:`PROFILE_SCALE`.
 ESTIMATED_SECONDS = {
-    "conjugacy": 36.0,
-    "sbc": 25.0,
-    "slip": 40.0,
-    "thresholds": 40.0,
-    "calibration": 30.0,
-    "similarity": 20.0,
-    "novelty": 30.0,
-    "transfer": 30.0,
+    "conjugacy": 30.0,
+    "sbc": 27.4,
+    "slip": 43.2,
+    "thresholds": 27.3,
+    "calibration": 15.0,
+    "similarity": 16.0,
+    "novelty": 92.2,
+    "transfer": 17.3,
 }
 
-#: Rough wall-time factor of a profile relative to quick.
+#: Rough wall-time factor of a profile relative to quick (not measured per suite:
+#: an order of magnitude for the ETA).
 PROFILE_SCALE = {"tiny": 0.2, "quick": 1.0, "paper": 20.0}
 
 
@@ -106,6 +106,8 @@ class SuiteOutcome:
     figures: list[str] = field(default_factory=list)
     description: str = ""
     table: str = ""
+    how_to_read: dict[str, str] = field(default_factory=dict)
+    formula: str = ""
 
     @property
     def passed(self) -> bool:
@@ -183,6 +185,7 @@ def _run_suite(
         plt.close(fig)
         figures.append(str(png.relative_to(build)))
     describe = getattr(module, "describe", None)
+    how_to_read = getattr(module, "HOW_TO_READ", {})
     return SuiteOutcome(
         name=name,
         title=getattr(module, "TITLE", name),
@@ -191,7 +194,28 @@ def _run_suite(
         figures=figures,
         description=describe(saved) if describe else "",
         table=format_result(saved),
+        how_to_read={f: how_to_read[n] for f, n in zip(figures, _figure_names(figures, name)) if n in how_to_read},
+        formula=_first_formula(module.__doc__ or ""),
     )
+
+
+def _figure_names(figures: list[str], suite: str) -> list[str]:
+    """``figures/<suite>_<name>.png`` -> ``<name>``, the key of the suite's ``HOW_TO_READ``."""
+    return [Path(f).stem.removeprefix(f"{suite}_") for f in figures]
+
+
+def _first_formula(doc: str) -> str:
+    """The module docstring's first paragraph and its first ``.. math::`` block: what the suite's checks test."""
+    import textwrap
+
+    doc = textwrap.dedent(doc)
+    paragraphs = [p.strip() for p in doc.split("\n\n")]
+    lead = paragraphs[0] if paragraphs else ""
+    if ".. math::" not in doc:
+        return lead
+    block = doc.split(".. math::", 1)[1].split("\n\n")
+    body = next((b for b in block if b.strip()), "")
+    return f"{lead}\n\n{textwrap.dedent(body).strip()}"
 
 
 def build_report(
