@@ -108,7 +108,13 @@ def _failing_tests(copy: Path, tests) -> list[str]:
         capture_output=True,
         text=True,
     )
-    return re.findall(r"^(?:FAILED|ERROR) (\S+)", run.stdout, flags=re.MULTILINE)
+    failing = re.findall(r"^(?:FAILED|ERROR) (\S+)", run.stdout, flags=re.MULTILINE)
+    # pytest exits 1 when tests fail; any other failure (a conftest that does not
+    # import, an internal error) says nothing about the bug, so it must not pass for "caught"
+    # or "not caught".
+    if run.returncode not in (0, 1) or (run.returncode == 1 and not failing):
+        raise RuntimeError(f"pytest could not run the tests on the mutant (exit {run.returncode}):\n{run.stdout[-2000:]}")
+    return failing
 
 
 def main(argv=None) -> int:

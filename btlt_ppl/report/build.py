@@ -3,7 +3,12 @@
 :func:`build_report` runs each suite of :data:`SUITES` at a profile's sizes,
 saves its labelled result as netCDF and its figures as PNG, and writes
 ``index.html`` (summary table of every check, figures inline, settings,
-versions, seeds, wall times) and ``summary.json``. The folder is assembled in
+versions, seeds, wall times), ``summary.json`` and ``results.nc``: one
+DataTree with a group per suite, so that
+``xarray.open_datatree("report/results.nc")`` opens every result at once
+(the per-suite ``<suite>.nc`` files hold the same nodes). A suite's MCMC fits
+are nodes with ArviZ's ``posterior`` and ``sample_stats`` groups, on which
+``arviz.summary`` and ``arviz_plots`` work directly. The folder is assembled in
 a temporary directory beside the destination and renamed into place at the
 end, so the destination holds either the previous report or the complete new
 one: an error or Ctrl-C leaves no partial report.
@@ -39,13 +44,46 @@ from btlt_ppl.report.html import render_page
 from btlt_ppl.validation.registry import PROFILES, SUITES, SuiteEntry, entry, load
 from btlt_ppl.validation.results import versions as result_versions
 
-__all__ = ["MAX_SEED", "PROFILES", "REPORT_MARKER", "SUITES", "ReportError", "SuiteOutcome", "build_report", "summary_table"]
+__all__ = [
+    "ESTIMATED_SECONDS",
+    "MAX_SEED",
+    "PROFILES",
+    "REPORT_MARKER",
+    "RESULTS_FILE",
+    "SUITES",
+    "ReportError",
+    "SuiteOutcome",
+    "build_report",
+    "summary_table",
+]
 
 #: The file every report folder carries: ``--force`` replaces only a folder that holds it.
 REPORT_MARKER = ".btlt_report"
 
 #: The largest seed: every suite seeds ``jax.random.key`` and NumPy with it.
 MAX_SEED = 2**32 - 1
+
+
+#: The combined results file beside ``index.html``.
+RESULTS_FILE = "results.nc"
+
+#: Wall seconds of each suite at the quick profile, seed 0, from the quick run
+#: that the README's Quick start tabulates (2-core machine); the progress bar's
+#: ETA and ``btlt list`` use them, and other profiles scale by :data:`PROFILE_SCALE`.
+ESTIMATED_SECONDS = {
+    "conjugacy": 30.0,
+    "sbc": 27.4,
+    "slip": 43.2,
+    "thresholds": 27.3,
+    "calibration": 15.0,
+    "similarity": 16.0,
+    "novelty": 92.2,
+    "transfer": 17.3,
+}
+
+#: Rough wall-time factor of a profile relative to quick (not measured per suite:
+#: an order of magnitude for the ETA).
+PROFILE_SCALE = {"tiny": 0.2, "quick": 1.0, "paper": 20.0}
 
 
 class ReportError(ValueError):
@@ -63,6 +101,8 @@ class SuiteOutcome:
     figures: list[str] = field(default_factory=list)
     description: str = ""
     table: str = ""
+    how_to_read: dict[str, str] = field(default_factory=dict)
+    formula: str = ""
 
     @property
     def passed(self) -> bool:
@@ -136,6 +176,7 @@ def _run_suite(
         fig.savefig(png, dpi=110, bbox_inches="tight")
         plt.close(fig)
         figures.append(str(png.relative_to(build)))
+    how_to_read = getattr(module, "HOW_TO_READ", {})
     return SuiteOutcome(
         name=name,
         title=module.TITLE,
@@ -144,7 +185,28 @@ def _run_suite(
         figures=figures,
         description=module.describe(saved),
         table=format_result(saved),
+        how_to_read={f: how_to_read[n] for f, n in zip(figures, _figure_names(figures, name)) if n in how_to_read},
+        formula=_first_formula(module.__doc__ or ""),
     )
+
+
+def _figure_names(figures: list[str], suite: str) -> list[str]:
+    """``figures/<suite>_<name>.png`` -> ``<name>``, the key of the suite's ``HOW_TO_READ``."""
+    return [Path(f).stem.removeprefix(f"{suite}_") for f in figures]
+
+
+def _first_formula(doc: str) -> str:
+    """The module docstring's first paragraph and its first ``.. math::`` block: what the suite's checks test."""
+    import textwrap
+
+    doc = textwrap.dedent(doc)
+    paragraphs = [p.strip() for p in doc.split("\n\n")]
+    lead = paragraphs[0] if paragraphs else ""
+    if ".. math::" not in doc:
+        return lead
+    block = doc.split(".. math::", 1)[1].split("\n\n")
+    body = next((b for b in block if b.strip()), "")
+    return f"{lead}\n\n{textwrap.dedent(body).strip()}"
 
 
 def build_report(
@@ -164,8 +226,8 @@ def build_report(
     Parameters
     ----------
     out : path
-        The report folder (``index.html``, ``summary.json``, ``<suite>.nc``,
-        ``figures/``).
+        The report folder (``index.html``, ``summary.json``, ``results.nc``,
+        ``<suite>.nc``, ``figures/``).
     profile : {"tiny", "quick", "paper"}
         Sizes: ``tiny`` for smoke tests, ``quick`` (default, within 10 minutes
         on 2 cores), ``paper`` (paper-scale).
@@ -178,7 +240,8 @@ def build_report(
     suites : sequence of str, optional
         A subset of :data:`SUITES` (default all).
     progress : bool
-        Print progress.
+        Show a progress bar over the suites (ETA from :data:`ESTIMATED_SECONDS`)
+        and each suite's own bars.
     scheduler : str, optional
         Address of a Dask scheduler (``"tcp://host:8786"``) to run the suites'
         sweeps on.
@@ -224,6 +287,7 @@ def build_report(
         raise ReportError(str(error)) from None
     from btlt_ppl.validation.sweeps import SweepRunner, dask_client
     from btlt_ppl.envs.keys import REWARD_KEYS
+    from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 
     if reward_key not in REWARD_KEYS:
         raise ReportError(f"reward_key must be one of {REWARD_KEYS}; got {reward_key!r}")
@@ -247,20 +311,30 @@ def build_report(
     try:
         start = time.perf_counter()
         outcomes = []
-        with dask_client(scheduler, dask_local) as client:
+        from tqdm import tqdm
+
+        scale = PROFILE_SCALE[profile]
+        estimate = {name: ESTIMATED_SECONDS.get(name, 30.0) * scale for name in names}
+        with dask_client(scheduler, dask_local) as client, tqdm(
+            total=round(sum(estimate.values())),
+            unit="s",
+            desc="btlt report",
+            disable=not progress,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} est. s [{elapsed}<{remaining}]",
+        ) as overall:
             runner = SweepRunner(client=client, store=store, resume=resume, progress=progress, force=force)
-            for name in names:
-                if progress:
-                    print(f"[btlt report] {name} ...", flush=True)
+            for i, name in enumerate(names):
+                overall.set_description(f"btlt report [{i + 1}/{len(names)}] {name}")
                 outcomes.append(
                     _run_suite(entry(name, SUITES), profile, int(seed), build, progress, runner, reward_key)
                 )
+                overall.update(round(estimate[name]))
                 if progress:
                     o = outcomes[-1]
-                    print(
-                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s",
-                        flush=True,
+                    overall.write(
+                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s"
                     )
+        _write_results_tree(build, [o.name for o in outcomes])
         total = time.perf_counter() - start
         versions = {"python": platform.python_version(), **result_versions(REPORT_PACKAGES)}
         summary = {
@@ -304,6 +378,19 @@ def _umask() -> int:
     umask = os.umask(0)
     os.umask(umask)
     return umask
+
+
+def _write_results_tree(build: Path, names: list[str]) -> Path:
+    """``results.nc``: the saved result of every suite as one DataTree, a group per suite."""
+    import xarray as xr
+
+    from btlt_ppl.validation.results import load_result, save_result
+
+    groups = {}
+    for name in names:
+        result = load_result(build / f"{name}.nc")
+        groups[name] = result if isinstance(result, xr.DataTree) else xr.DataTree(result)
+    return save_result(xr.DataTree(children=groups), build / RESULTS_FILE)
 
 
 def _replace_dir(build: Path, out: Path) -> None:
