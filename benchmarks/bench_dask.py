@@ -40,8 +40,8 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 from btlt_ppl.validation import thresholds
+from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 
 PAPER = thresholds.SIZES["paper"]
 PAPER_WORKERS = 32

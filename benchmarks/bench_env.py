@@ -19,8 +19,8 @@ import time
 import jax
 import numpy as np
 
-from btlt_ppl.learning.agents import random_action
 from btlt_ppl.envs import GridWorld, GridWorldEnv
+from btlt_ppl.learning.agents import random_action
 
 
 def make_rollout(world, num_envs, num_steps):

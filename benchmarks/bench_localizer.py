@@ -31,8 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.inference import across_library_prior
-from btlt_ppl.inference import Localizer
+from btlt_ppl.inference import Localizer, across_library_prior
 
 
 def make_localizer(num_tasks: int, num_pairs: int, dtype, seed: int = 0) -> Localizer:

@@ -1,9 +1,9 @@
-"""Which number BTLT scores: the sample mean (the default) against the paper's posterior mean.
+r"""Which number BTLT scores: the sample mean (the default) against the paper's posterior mean.
 
 The paper writes BTLT's likelihood as the Student-t of the target's expected
 mean :math:`E[M_k]`, the posterior mean under a target prior, with the
-sample-mean scale :math:`\\sqrt{\\beta_i/(\\alpha_i n_k)}`. That law is the
-sampling law of the *sample mean* :math:`\\bar r_k`; the posterior mean is
+sample-mean scale :math:`\sqrt{\beta_i/(\alpha_i n_k)}`. That law is the
+sampling law of the *sample mean* :math:`\bar r_k`; the posterior mean is
 pulled toward the prior mean, which the law does not include (SPEC section
 3). The figure measures both readings on the same runs: random exploration of
 every four-corner target, recorded once per setting and replayed through both

@@ -1,4 +1,4 @@
-"""P(task) against world steps while the target switches tasks unannounced, the true task path beneath.
+r"""P(task) against world steps while the target switches tasks unannounced, the true task path beneath.
 
 Beyond the paper, which assumes that the agent knows when a new task begins.
 One run in a slip-0.1 four-corner world whose target follows a fixed path of
@@ -6,8 +6,8 @@ segments (library tasks, one novel task, back to the library), each
 ``segment_steps`` long; the agent follows library greedy policies
 (:func:`~btlt_ppl.validation.tracking.switching_rollout`), transition keys.
 The tracking filter (:class:`~btlt_ppl.inference.tracking.Tracker`, novel
-runs kept) gives the filtered :math:`P(T_t \\mid r_{1:t})` online and the
-smoothed :math:`P(T_t \\mid r_{1:T})` offline.
+runs kept) gives the filtered :math:`P(T_t \mid r_{1:t})` online and the
+smoothed :math:`P(T_t \mid r_{1:T})` offline.
 """
 
 from __future__ import annotations

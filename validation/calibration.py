@@ -93,7 +93,6 @@ from scipy import stats
 from tqdm import tqdm
 
 from btlt_ppl.envs.keys import check_reward_key, key_index
-from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
@@ -101,14 +100,15 @@ from btlt_ppl.inference import (
     mse_distance,
     trivial_bayes_log_likelihood,
 )
+from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
 from btlt_ppl.inference.priors import across_library_prior
 from btlt_ppl.learning.rollout import make_localizer
+from btlt_ppl.validation.kit import explore, target_params
 from btlt_ppl.validation.libraries import four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
-from btlt_ppl.validation.sizes import resolve_sizes
 from btlt_ppl.validation.sbc import OVERCONFIDENCE
-from btlt_ppl.validation.kit import explore, target_params
+from btlt_ppl.validation.sizes import resolve_sizes
 
 __all__ = [
     "DATA",

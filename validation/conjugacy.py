@@ -47,13 +47,13 @@ from tqdm import tqdm
 from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
-    variance_mean,
     mean_marginal,
     mean_variance,
     posterior,
     precision_mean,
     precision_variance,
     reward_stats,
+    variance_mean,
 )
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.validation.datasets import DATASETS, make_dataset

@@ -90,7 +90,8 @@ def _exact_model(world, tasks, task0, reward_key):
 
 def _visitable_keys(world, outcomes, reward_key: str) -> np.ndarray:
     """Flat indices of the keys that random exploration can visit: off the goal cells, and
-    for ``"transition"`` canonical slots of positive probability."""
+    for ``"transition"`` canonical slots of positive probability.
+    """
     pairs = np.repeat(_visitable_states(world), NUM_ACTIONS)
     if reward_key == "pair":
         return np.flatnonzero(pairs)
@@ -101,7 +102,8 @@ def _visitable_keys(world, outcomes, reward_key: str) -> np.ndarray:
 def _tested_slots(world, moments, pairs, reward_key: str) -> list:
     """The key of each representative pair whose rewards are tested: the pair itself under
     ``"pair"``; under ``"transition"`` its canonical slot of largest variance (a goal's
-    normal where there is one), ties to the lowest slot."""
+    normal where there is one), ties to the lowest slot.
+    """
     if reward_key == "pair":
         return [None] * len(pairs)
     canonical = (canonical_outcomes(world) == np.arange(NUM_OUTCOMES)).reshape(-1, NUM_OUTCOMES)
@@ -120,7 +122,8 @@ def _quantiles_among(x: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 def non_normality(libraries: dict, rng: np.random.Generator, num_samples: int) -> dict:
     """Per keying: exact moments over every visitable key, and normality tests on the
-    representative pairs of task 0 (their keys, :func:`_tested_slots`)."""
+    representative pairs of task 0 (their keys, :func:`_tested_slots`).
+    """
     per_key = {}
     for reward_key, library in libraries.items():
         moments, outcomes = jax.device_get(

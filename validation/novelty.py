@@ -40,11 +40,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
-from btlt_ppl.validation.results import make_result, result_settings
-from btlt_ppl.validation.sizes import check_count as _check_count
-from btlt_ppl.validation.sizes import resolve_sizes
-from btlt_ppl.validation.kit import curve_steps, explore, target_params
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from scipy import stats
@@ -54,6 +49,11 @@ from btlt_ppl.inference import novel_task_prior, novelty_posterior, novelty_test
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean
 from btlt_ppl.inference.priors import subjective_prior
 from btlt_ppl.learning.rollout import make_localizer
+from btlt_ppl.validation.kit import curve_steps, explore, target_params
+from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
 
 __all__ = ["CASES", "LEVELS", "DETECTORS", "SIZES", "TITLE", "describe", "plot", "run"]
 

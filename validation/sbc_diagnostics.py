@@ -197,7 +197,7 @@ def draw_lines(axes_row, bands: dict, title: str, xlabel: str) -> None:
 
 
 def draw_z_contraction(axes_row, summaries: dict, title: str) -> None:
-    """z against contraction per quantity; dashed lines at |z| = 3."""
+    """Z against contraction per quantity; dashed lines at |z| = 3."""
     for ax, (quantity, (z, contraction)) in zip(axes_row, summaries.items()):
         ax.scatter(contraction, z, s=3, alpha=0.4, color="tab:red" if np.mean(np.abs(z) > 3) > 0.01 else "tab:blue")
         for edge in (-3, 3):

@@ -41,6 +41,7 @@ partly learned targets, and settles later.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from functools import cache, partial
 
@@ -54,13 +55,12 @@ from tqdm.auto import tqdm
 
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE, DEFAULT_STD_RANGE, TaskSuite, stack_tasks
-from btlt_ppl.learning.library import TaskLibrary, build_library
 from btlt_ppl.inference import mse_distance
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.learning.rollout import localization_scan, make_localizer
-from btlt_ppl.inference.similarity import distance_matrix
+from btlt_ppl.inference.similarity import distance_matrix, target_distances
 from btlt_ppl.learning.clustering import cluster_tasks
-from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.learning.library import TaskLibrary, build_library
+from btlt_ppl.learning.rollout import localization_scan, make_localizer
 from btlt_ppl.validation import kit
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count as _check_count
@@ -232,11 +232,16 @@ def _libraries(seed: int, library_sizes: tuple) -> dict[str, TaskLibrary]:
     sizes = dict(library_sizes, num_targets=0)
     suites = [two_centre_suite(sizes, seed, name == "structureless")[0] for name in SUITES]
     tasks = [suite.task(i) for suite in suites for i in range(suite.num_tasks)]
-    joint = stack_tasks(suites[0].world, tasks, [name for suite in suites for name in suite.names])
+    # Names are distinct in a library: the joint one prefixes each suite's, its parts take theirs back.
+    joint_names = [f"{name}/{task}" for name, suite in zip(SUITES, suites) for task in suite.names]
+    joint = stack_tasks(suites[0].world, tasks, joint_names)
     key = jax.random.fold_in(jax.random.key(seed), _LIBRARY_TAG)
     library = build_library(joint, samples_per_pair=sizes["samples_per_pair"], key=key)
     n = suites[0].num_tasks
-    return {name: library.subset(np.arange(i * n, (i + 1) * n)) for i, name in enumerate(SUITES)}
+    return {
+        name: dataclasses.replace(library.subset(np.arange(i * n, (i + 1) * n)), names=tuple(suite.names))
+        for i, (name, suite) in enumerate(zip(SUITES, suites))
+    }
 
 
 def two_centre_library(sizes: dict, seed: int = 0, structureless: bool = False):

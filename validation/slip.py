@@ -69,6 +69,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import xarray as xr
+from matplotlib.figure import Figure
+
+from btlt_ppl.envs.keys import REWARD_KEYS, key_index
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.learning.rollout import make_localizer, replay
 from btlt_ppl.validation.kit import (
     censored_median,
     check_budgets,
@@ -82,12 +87,7 @@ from btlt_ppl.validation.normality import NORMALITY_LEVEL, PAIR_KINDS, QUANTILES
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count as _check_count
 from btlt_ppl.validation.sizes import resolve_sizes
-from matplotlib.figure import Figure
-
 from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
-from btlt_ppl.envs.keys import REWARD_KEYS, key_index
-from btlt_ppl.learning.library import TaskLibrary
-from btlt_ppl.learning.rollout import make_localizer, replay
 
 __all__ = [
     "CLAIMS",
@@ -193,7 +193,7 @@ def _check_sizes(sizes: dict) -> dict:
 
 
 def _check_prior_tau(prior_tau):
-    """``"moment"`` or a positive pseudo-count :math:`\\tau_0` of the target prior."""
+    r"""``"moment"`` or a positive pseudo-count :math:`\tau_0` of the target prior."""
     if prior_tau == "moment":
         return prior_tau
     if isinstance(prior_tau, bool) or not isinstance(prior_tau, (int, float)) or not prior_tau > 0:
@@ -202,7 +202,7 @@ def _check_prior_tau(prior_tau):
 
 
 def _method_outputs(rec, literal, targets):
-    """Per run and step: each method's best task and :math:`P(\\text{target})` (NaN for MSE).
+    r"""Per run and step: each method's best task and :math:`P(\text{target})` (NaN for MSE).
 
     ``rec`` are the records of the default localizer, ``literal`` those of the
     same runs through the paper-literal one (``statistic="posterior_mean"``).
@@ -366,7 +366,7 @@ def run(
     runner: SweepRunner | None = None,
     **overrides,
 ) -> xr.Dataset:
-    """Run the slip suite.
+    r"""Run the slip suite.
 
     Parameters
     ----------

@@ -49,12 +49,6 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import xarray as xr
-from btlt_ppl.models.task_identity import (
-    sample_task_identity,
-    task_identity_marginal_model,
-    task_identity_model,
-)
-from btlt_ppl.validation.results import make_result
 from jax.scipy.special import logsumexp
 from numpyro.contrib.funsor import config_enumerate, enum
 from numpyro.contrib.funsor import log_density as enumerated_log_density
@@ -64,6 +58,12 @@ from scipy import stats
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
 from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
+from btlt_ppl.models.task_identity import (
+    sample_task_identity,
+    task_identity_marginal_model,
+    task_identity_model,
+)
+from btlt_ppl.validation.results import make_result
 
 __all__ = [
     "CASES",

@@ -70,20 +70,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from btlt_ppl.validation.libraries import four_corner_library
-from btlt_ppl.validation.results import make_result, result_settings
-from btlt_ppl.validation.sizes import check_count as _check_count
-from btlt_ppl.validation.sizes import resolve_sizes
-from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
-from btlt_ppl.validation.slip import LIBRARY
 from jax.scipy.stats import norm
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 from btlt_ppl.envs.keys import REWARD_KEYS, key_index
 from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.learning.rollout import make_localizer, replay
+from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
+from btlt_ppl.validation.libraries import four_corner_library
+from btlt_ppl.validation.results import make_result, result_settings
+from btlt_ppl.validation.sizes import check_count as _check_count
+from btlt_ppl.validation.sizes import resolve_sizes
+from btlt_ppl.validation.slip import LIBRARY
+from btlt_ppl.validation.sweeps import Sweep, SweepRunner, replication_keys
 
 __all__ = [
     "CONFIDENCES",

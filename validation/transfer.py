@@ -40,18 +40,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
+from matplotlib.figure import Figure
+from tqdm.auto import tqdm
+
+from btlt_ppl.envs.exact import reward_moments
+from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE
+from btlt_ppl.inference.normal_gamma import NormalGamma, variance_mean
+from btlt_ppl.inference.similarity import task_distance
+from btlt_ppl.learning.transfer import localize_and_transfer, q_learning_from
 from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count as _check_count
 from btlt_ppl.validation.sizes import resolve_sizes
-from matplotlib.figure import Figure
-from tqdm.auto import tqdm
-
-from btlt_ppl.envs.suites import DEFAULT_MEAN_RANGE
-from btlt_ppl.envs.exact import reward_moments
-from btlt_ppl.inference.normal_gamma import NormalGamma, variance_mean
-from btlt_ppl.inference.similarity import task_distance
-from btlt_ppl.learning.transfer import localize_and_transfer, q_learning_from
 
 __all__ = ["AGENTS", "KINDS", "SIZES", "TITLE", "describe", "novel_targets", "plot", "run"]
 

@@ -30,7 +30,6 @@ from btlt_ppl.inference.normal_gamma import (
     RewardStats,
     add_reward,
     empty_stats,
-    variance_mean,
     log_gamma_half_ratio,
     log_marginal_likelihood,
     log_predictive_density,
@@ -43,6 +42,7 @@ from btlt_ppl.inference.normal_gamma import (
     predictive,
     reward_stats,
     sample_reward_stats,
+    variance_mean,
 )
 from btlt_ppl.inference.novelty import CORRECTIONS, NoveltyResult, novelty_test
 from btlt_ppl.inference.priors import (

@@ -273,7 +273,7 @@ def _spread_rank(laws: RewardLaws):
 
 
 def _log_density_table(laws: RewardLaws, nodes):
-    """``[..., m, Q, l]``: :math:`\\log f_l` at the nodes of task :math:`m`."""
+    r"""``[..., m, Q, l]``: :math:`\log f_l` at the nodes of task :math:`m`."""
     expand = RewardLaws(*(jnp.asarray(x)[..., None, None, :] for x in laws))
     return _t_log_density(nodes[..., None], expand)
 

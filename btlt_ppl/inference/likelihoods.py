@@ -48,12 +48,12 @@ from btlt_ppl.inference.checks import check_choice, check_count, check_finite, c
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     RewardStats,
-    variance_mean,
     log_gamma_half_ratio,
     log_marginal_likelihood,
     log_predictive_density,
     mean_variance,
     posterior,
+    variance_mean,
 )
 
 __all__ = [

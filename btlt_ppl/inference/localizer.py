@@ -17,7 +17,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from jax.experimental import checkify
 
 from btlt_ppl.inference.checks import check_count, check_finite, check_in_open_interval, check_index, concrete

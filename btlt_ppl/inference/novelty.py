@@ -35,7 +35,7 @@ from btlt_ppl.inference.likelihoods import (
     check_stats,
     library_tables,
 )
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance, posterior
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, mean_variance, posterior, variance_mean
 
 __all__ = [
     "CORRECTIONS",

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from btlt_ppl.inference.checks import check_nonnegative, check_positive, concrete
 from btlt_ppl.inference.likelihoods import check_library
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, mean_variance, variance_mean
 
 __all__ = [
     "across_library_prior",

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from btlt_ppl.inference.checks import check_nonnegative, concrete
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean, mean_variance, posterior
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, mean_variance, posterior, variance_mean
 
 __all__ = ["distance_matrix", "evidence_rate", "informativeness", "target_distances", "task_distance"]
 

@@ -383,7 +383,7 @@ class Tracker:
         return _Transition(jnp.log1p(-h), jnp.log(h) - math.log(m), jnp.log1p(-h - h / m))
 
     def init(self) -> TrackerState:
-        """The state before any reward; its next prediction is the initial law :math:`\\pi`."""
+        r"""The state before any reward; its next prediction is the initial law :math:`\pi`."""
         dtype = self.tables.loc.dtype
         runs, keys = self.num_runs, self.num_keys
         zeros = jnp.zeros((keys, runs), dtype)
@@ -517,7 +517,7 @@ class Tracker:
         return self.step(state, key, reward)[1].log_increment
 
     def best_task(self, state: TrackerState):
-        """:math:`\\arg\\max_j P(T_t = j \\mid r_{1:t})`; :math:`n` (the last index) is the novel task."""
+        r""":math:`\arg\max_j P(T_t = j \mid r_{1:t})`; :math:`n` (the last index) is the novel task."""
         return jnp.argmax(self.posterior(state))
 
 

@@ -22,10 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_count, concrete
-
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
+from btlt_ppl.inference.checks import check_count, concrete
 
 __all__ = [
     "QLearningResult",

@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import json
 import warnings
-from functools import partial
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -44,15 +44,15 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.inference.checks import check_count, check_finite, check_positive
-from btlt_ppl.learning.files import atomic_write, content_checksum
-from btlt_ppl.learning.agents import value_iteration
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_OUTCOMES, EnvParams, EnvState, GridWorld
-from btlt_ppl.envs.suites import TaskSuite
 from btlt_ppl.envs.keys import canonical_outcomes, check_reward_key, key_shape
+from btlt_ppl.envs.suites import TaskSuite
+from btlt_ppl.inference.checks import check_count, check_finite, check_positive
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, merge_stats, posterior
 from btlt_ppl.inference.priors import subjective_prior, task_frequency_log_prior
+from btlt_ppl.learning.agents import value_iteration
+from btlt_ppl.learning.files import atomic_write, content_checksum
 
 __all__ = [
     "FORMAT",

@@ -27,13 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_positive
-from btlt_ppl.learning.agents import greedy_action, random_action
 from btlt_ppl.envs.grid import NUM_ACTIONS, EnvParams, GridWorld
 from btlt_ppl.envs.keys import check_reward_key, key_index
 from btlt_ppl.envs.suites import TaskSuite
-from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
+from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_positive
 from btlt_ppl.inference.localizer import METHODS
 from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.priors import across_library_prior
@@ -45,6 +43,8 @@ from btlt_ppl.learning.active import (
     build_active_model,
     init_plan,
 )
+from btlt_ppl.learning.agents import greedy_action, random_action
+from btlt_ppl.learning.library import TaskLibrary
 
 __all__ = [
     "POLICIES",
@@ -134,9 +134,9 @@ def make_localizer(
     novelty_min_samples: int = 7,
     statistic: str = "sample_mean",
 ) -> Localizer:
-    """The :class:`Localizer` of ``library``, with the across-library target prior by default.
+    r"""The :class:`Localizer` of ``library``, with the across-library target prior by default.
 
-    ``prior_tau`` is the pseudo-count :math:`\\tau_0` of
+    ``prior_tau`` is the pseudo-count :math:`\tau_0` of
     :func:`~btlt_ppl.inference.priors.across_library_prior`, used when ``target_prior``
     is not given. ``statistic`` is what BTLT and the novelty test score
     (:mod:`btlt_ppl.inference`): the target's sample mean by default, its

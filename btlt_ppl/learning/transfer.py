@@ -34,15 +34,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from btlt_ppl.inference.checks import check_count, check_real
-from btlt_ppl.learning.agents import QLearningResult, q_learning
 from btlt_ppl.envs.grid import EnvParams, GridWorld
 from btlt_ppl.envs.keys import key_index
-from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.inference import Localizer, LocalizerState
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, posterior
-from btlt_ppl.learning.rollout import localization_scan, make_localizer, replay_state
+from btlt_ppl.inference.checks import check_count, check_real
+from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.learning.agents import QLearningResult, q_learning
+from btlt_ppl.learning.library import TaskLibrary
+from btlt_ppl.learning.rollout import localization_scan, make_localizer, replay_state
 
 __all__ = [
     "NOVEL_THRESHOLD",

@@ -285,7 +285,6 @@ def build_report(
         seed = check_count("seed", seed, 0, MAX_SEED)
     except ValueError as error:
         raise ReportError(str(error)) from None
-    from btlt_ppl.validation.sweeps import SweepRunner, dask_client
     from btlt_ppl.envs.keys import REWARD_KEYS
     from btlt_ppl.validation.sweeps import SweepRunner, dask_client
 

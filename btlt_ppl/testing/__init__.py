@@ -11,6 +11,6 @@ large sizes.
 from btlt_ppl.testing import assertions
 
 # The public API is exactly assertions.__all__.
-from btlt_ppl.testing.assertions import *
+from btlt_ppl.testing.assertions import *  # noqa: F403
 
 __all__ = assertions.__all__

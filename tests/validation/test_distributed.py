@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from btlt_ppl.inference.normal_gamma import NormalGamma, posterior, reward_stats
 from btlt_ppl.validation.sweeps import (
     Chunk,
     Sweep,
@@ -39,7 +40,6 @@ from btlt_ppl.validation.sweeps import (
     replication_keys,
     run_sweep,
 )
-from btlt_ppl.inference.normal_gamma import NormalGamma, posterior, reward_stats
 
 TESTS = Path(__file__).resolve().parent
 NUM_OBS, NUM_DRAWS = 5, 19

@@ -5,6 +5,8 @@ import pytest
 import xarray as xr
 
 from btlt_ppl import NormalGamma
+from btlt_ppl.validation.conjugacy import QUANTITIES, normal_gamma_conjugacy, run_conjugacy
+from btlt_ppl.validation.datasets import DATASETS, make_dataset
 from btlt_ppl.validation.results import (
     all_passed,
     failed_checks,
@@ -14,8 +16,6 @@ from btlt_ppl.validation.results import (
     result_settings,
     save_result,
 )
-from btlt_ppl.validation.conjugacy import QUANTITIES, normal_gamma_conjugacy, run_conjugacy
-from btlt_ppl.validation.datasets import DATASETS, make_dataset
 
 
 @pytest.fixture(scope="module")

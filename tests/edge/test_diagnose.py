@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from btlt_ppl import cli
 from btlt_ppl.report import build
 from btlt_ppl.validation.conjugacy import normal_gamma_conjugacy
-from btlt_ppl.validation.results import make_result
 from btlt_ppl.validation.registry import SuiteEntry
+from btlt_ppl.validation.results import make_result
 
 runner = CliRunner()
 

@@ -9,8 +9,14 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.inference import across_library_prior, subjective_prior, task_frequency_log_prior
-from btlt_ppl.inference import Localizer, novel_task_prior, task_posterior
+from btlt_ppl.inference import (
+    Localizer,
+    across_library_prior,
+    novel_task_prior,
+    subjective_prior,
+    task_frequency_log_prior,
+    task_posterior,
+)
 
 NUM_TASKS, SHAPE = 4, (3, 2)
 NUM_PAIRS = 6

@@ -3,6 +3,7 @@ pair-keyed and transition-keyed side by side."""
 
 import numpy as np
 import pytest
+
 from btlt_ppl.validation import slip
 from btlt_ppl.validation.results import failed_checks, load_result, result_settings, save_result
 

@@ -1,10 +1,16 @@
 """Information-directed policies: gains against scipy quadrature, plans against a NumPy value iteration."""
 
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_information import quad_mutual_information
+
+# The scipy reference of the information gain lives with the math layer's tests.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "inference"))
+from test_information import quad_mutual_information  # noqa: E402
 
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.learning.active import PLAN_SWEEPS, act, action_gains, build_active_model, init_plan, plan

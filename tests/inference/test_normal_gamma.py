@@ -11,8 +11,18 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy import integrate, stats
 
-from btlt_ppl import NormalGamma, posterior, reward_stats, RewardStats
-from btlt_ppl.inference import add_reward, empty_stats, variance_mean, mean_marginal, mean_variance, merge_stats, precision_mean, precision_variance, predictive
+from btlt_ppl import NormalGamma, RewardStats, posterior, reward_stats
+from btlt_ppl.inference import (
+    add_reward,
+    empty_stats,
+    mean_marginal,
+    mean_variance,
+    merge_stats,
+    precision_mean,
+    precision_variance,
+    predictive,
+    variance_mean,
+)
 
 # The tolerance: float64 closed forms agree with the references to 1e-10 relative.
 RTOL = 1e-10

@@ -24,8 +24,7 @@ from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, add_reward
 from btlt_ppl.inference.novelty import novelty_test
 from btlt_ppl.learning.clustering import cluster_tasks
 from btlt_ppl.learning.library import TaskLibrary, build_library
-from btlt_ppl.learning.rollout import replay, run_localization
-from btlt_ppl.learning.rollout import replay_state
+from btlt_ppl.learning.rollout import replay, replay_state, run_localization
 
 P = 3
 LIBRARY = NormalGamma(

@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 
 from btlt_ppl import NormalGamma, RewardStats
-from btlt_ppl.inference import across_library_prior
-from btlt_ppl.inference import novelty_test
+from btlt_ppl.inference import across_library_prior, novelty_test
 from btlt_ppl.learning.rollout import make_localizer, run_localization
 from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
 

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from btlt_ppl.envs.exact import expected_reward, transition_probabilities
+from btlt_ppl.envs.grid import EnvState, GridWorld
 from btlt_ppl.learning.agents import (
     evaluate_policy,
     greedy_action,
@@ -13,8 +15,6 @@ from btlt_ppl.learning.agents import (
     random_action,
     value_iteration,
 )
-from btlt_ppl.envs.exact import expected_reward, transition_probabilities
-from btlt_ppl.envs.grid import EnvState, GridWorld
 
 GAMMA = 0.95
 SMALL = GridWorld(4, 4, goals=((3, 3),))

@@ -6,7 +6,12 @@ from numpy.testing import assert_allclose
 from scipy import stats
 
 from btlt_ppl import NormalGamma, reward_stats
-from btlt_ppl.inference import across_library_prior, subjective_prior, task_frequency_log_prior, within_task_prior
+from btlt_ppl.inference import (
+    across_library_prior,
+    subjective_prior,
+    task_frequency_log_prior,
+    within_task_prior,
+)
 from btlt_ppl.inference.priors import MIN_VARIANCE
 
 # Float64 sums of a few hundred O(1) rewards in different orders: ~1e-13 apart.

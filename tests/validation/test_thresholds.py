@@ -4,6 +4,7 @@ pair-keyed and transition-keyed side by side."""
 import numpy as np
 import pytest
 import xarray as xr
+
 from btlt_ppl.validation import thresholds
 from btlt_ppl.validation.results import failed_checks, load_result, result_settings, save_result
 

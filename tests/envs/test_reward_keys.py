@@ -9,13 +9,14 @@ from scipy import stats as sps
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, NUM_OUTCOMES, TURN_LEFT, GridWorld
 from btlt_ppl.envs.gym_env import GridWorldEnv
-from btlt_ppl.envs.suites import four_corner_suite
 from btlt_ppl.envs.keys import (
     canonical_outcomes,
     key_index,
     key_reward_moments,
     key_shape,
 )
+from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.inference.normal_gamma import RewardStats
 from btlt_ppl.learning.library import (
     TaskLibrary,
     build_library,
@@ -23,7 +24,6 @@ from btlt_ppl.learning.library import (
     sample_outcome_stats,
     sample_pair_stats,
 )
-from btlt_ppl.inference.normal_gamma import RewardStats
 from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
 
 SLIPS = (0.0, 0.01, 0.05, 0.1, 0.2)

@@ -3,7 +3,6 @@
 import jax
 import numpy as np
 import pytest
-
 from scipy import special, stats
 
 from btlt_ppl.envs.suites import four_corner_suite

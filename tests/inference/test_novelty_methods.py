@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from btlt_ppl import NormalGamma, posterior, RewardStats
-from btlt_ppl.inference import across_library_prior, mean_variance, subjective_prior
+from btlt_ppl import NormalGamma, RewardStats
 from btlt_ppl.inference import (
     Localizer,
+    across_library_prior,
     btlt_log_likelihood,
     novel_log_likelihood,
     novel_task_prior,
     novelty_posterior,
     novelty_test,
+    subjective_prior,
 )
 
 # Sums of a few dozen float64 terms, each exact to a few ulps.

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import integrate, stats
 
-from btlt_ppl import NormalGamma, posterior, RewardStats
+from btlt_ppl import NormalGamma, RewardStats, posterior
 from btlt_ppl.inference import subjective_prior
 from btlt_ppl.inference.similarity import distance_matrix, informativeness, task_distance
 from btlt_ppl.learning.clustering import cluster_tasks

@@ -8,6 +8,8 @@ import pytest
 from btlt_ppl.envs.exact import reward_moments
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.inference.normal_gamma import RewardStats, posterior, reward_stats, variance_mean
+from btlt_ppl.inference.priors import subjective_prior
 from btlt_ppl.learning.files import content_checksum
 from btlt_ppl.learning.library import (
     DEFAULT_LIBRARY_PRIOR,
@@ -17,8 +19,6 @@ from btlt_ppl.learning.library import (
     sample_pair_rewards,
     sample_pair_stats,
 )
-from btlt_ppl.inference.normal_gamma import RewardStats, variance_mean, posterior, reward_stats
-from btlt_ppl.inference.priors import subjective_prior
 
 
 @pytest.fixture(scope="module")

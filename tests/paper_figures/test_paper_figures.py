@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli
-from btlt_ppl.paper_figures import common, claims, fig4_task_switching
+from btlt_ppl.paper_figures import claims, common, fig4_task_switching
 from btlt_ppl.paper_figures.claims import FIGURES, collect, render
 from btlt_ppl.validation.results import load_result, result_settings
 
@@ -132,7 +132,7 @@ def test_unknown_profile_and_unknown_size_are_rejected():
 def test_cli_figures_accepts_only_the_quick_and_paper_profiles():
     result = CliRunner().invoke(cli.app, ["figures", "--profile", "tiny"])
     assert result.exit_code == 2
-    assert "quick or paper" in result.output
+    assert "must be one of ('quick', 'paper')" in result.output
 
 
 def test_transition_keys_figure_replays_both_keyings_into_ordered_quartiles(results):

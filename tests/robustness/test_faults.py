@@ -18,8 +18,8 @@ from typer.testing import CliRunner
 
 from btlt_ppl import cli
 from btlt_ppl.envs.grid import GridWorld
-from btlt_ppl.learning.files import atomic_write, file_mode
 from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.learning.files import atomic_write, file_mode
 from btlt_ppl.learning.library import TaskLibrary
 from btlt_ppl.validation.sweeps import ChunkStoreError, RecomputedChunkWarning, Sweep, run_sweep
 

@@ -4,14 +4,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from btlt_ppl.models.task_identity import (
-    prefix_stats,
-    sample_task_identity,
-    task_identity_marginal_model,
-    task_identity_model,
-)
-from btlt_ppl.validation.results import failed_checks
-from btlt_ppl.validation.task_identity import enumerated_log_posterior, task_identity_conjugacy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpyro.infer import Predictive
@@ -21,6 +13,14 @@ from scipy.special import logsumexp
 
 from btlt_ppl import NormalGamma, RewardStats
 from btlt_ppl.inference import btlt_log_likelihood, generative_log_likelihood
+from btlt_ppl.models.task_identity import (
+    prefix_stats,
+    sample_task_identity,
+    task_identity_marginal_model,
+    task_identity_model,
+)
+from btlt_ppl.validation.results import failed_checks
+from btlt_ppl.validation.task_identity import enumerated_log_posterior, task_identity_conjugacy
 
 # NumPyro's chain of Student-t predictives and the closed form's ratio of
 # normalising constants are two float64 computations of a sum of at most a few

@@ -7,14 +7,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import special, stats
 
-from btlt_ppl import NormalGamma, posterior, RewardStats
-from btlt_ppl.inference import subjective_prior
+from btlt_ppl import NormalGamma, RewardStats, posterior
 from btlt_ppl.inference import (
     btlt_log_likelihood,
     generative_log_likelihood,
     log_task_posterior,
     mse_distance,
     novelty_test,
+    subjective_prior,
     task_posterior,
     trivial_bayes_log_likelihood,
 )

@@ -5,13 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from btlt_ppl import NormalGamma, posterior, RewardStats
-from btlt_ppl.inference import across_library_prior
-from btlt_ppl.learning.agents import q_learning
+from btlt_ppl import NormalGamma, RewardStats, posterior
 from btlt_ppl.envs.grid import GridWorld
-from btlt_ppl.inference import Localizer
-from btlt_ppl.inference.similarity import informativeness, task_distance
-from btlt_ppl.inference.similarity import target_distances
+from btlt_ppl.inference import Localizer, across_library_prior
+from btlt_ppl.inference.similarity import informativeness, target_distances, task_distance
+from btlt_ppl.learning.agents import q_learning
 from btlt_ppl.learning.rollout import replay_state as localize
 from btlt_ppl.learning.transfer import choose_source, q_learning_from
 
