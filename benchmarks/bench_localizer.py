@@ -28,22 +28,13 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
-import numpy as np
+from common import random_library
 
-from btlt_ppl import NormalGamma
 from btlt_ppl.inference import Localizer, across_library_prior
 
 
 def make_localizer(num_tasks: int, num_pairs: int, dtype, seed: int = 0) -> Localizer:
-    rng = np.random.default_rng(seed)
-    shape = (num_tasks, num_pairs)
-    library = NormalGamma(
-        theta=rng.normal(0, 1, shape),
-        tau=rng.uniform(50, 500, shape),
-        alpha=rng.uniform(25, 250, shape),
-        beta=rng.uniform(10, 200, shape),
-    )
-    library = NormalGamma(*(jnp.asarray(x, dtype) for x in library))
+    library = random_library(num_tasks, num_pairs, dtype, seed)
     return Localizer.build(library, across_library_prior(library))
 
 

@@ -24,8 +24,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from common import random_library
 
-from btlt_ppl import NormalGamma
 from btlt_ppl.inference import Localizer, across_library_prior
 
 TASKS = (14, 100, 1_000, 10_000)
@@ -33,14 +33,7 @@ KEYS = (1_000, 10_000, 100_000, 1_000_000)
 
 
 def make_localizer(num_tasks: int, num_keys: int, compensated: bool, seed: int = 0) -> Localizer:
-    rng = np.random.default_rng(seed)
-    shape = (num_tasks, num_keys)
-    library = NormalGamma(
-        theta=jnp.asarray(rng.normal(0, 1, shape), jnp.float32),
-        tau=jnp.asarray(rng.uniform(50, 500, shape), jnp.float32),
-        alpha=jnp.asarray(rng.uniform(25, 250, shape), jnp.float32),
-        beta=jnp.asarray(rng.uniform(10, 200, shape), jnp.float32),
-    )
+    library = random_library(num_tasks, num_keys, jnp.float32, seed)
     return Localizer.build(library, across_library_prior(library), compensated=compensated)
 
 

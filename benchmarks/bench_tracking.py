@@ -21,24 +21,15 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
 import numpy as np
+from common import random_library
 
-from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.tracking import Tracker
 
 NUM_KEYS = 3200
 
 
 def make_tracker(num_tasks: int, num_runs: int, dtype, seed: int = 0) -> Tracker:
-    rng = np.random.default_rng(seed)
-    shape = (num_tasks, NUM_KEYS)
-    library = NormalGamma(
-        theta=rng.normal(0, 1, shape),
-        tau=rng.uniform(50, 500, shape),
-        alpha=rng.uniform(25, 250, shape),
-        beta=rng.uniform(10, 200, shape),
-    )
-    library = NormalGamma(*(jnp.asarray(x, dtype) for x in library))
-    return Tracker.build(library, 1e-3, num_runs=num_runs)
+    return Tracker.build(random_library(num_tasks, NUM_KEYS, dtype, seed), 1e-3, num_runs=num_runs)
 
 
 @jax.jit

@@ -28,6 +28,11 @@ def _learn(suite, samples_per_pair: int, seed: int, reward_key: str) -> TaskLibr
     return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
 
 
+def _learned(make_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key) -> TaskLibrary:
+    suite = make_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
+    return _learn(suite, samples_per_pair, seed, reward_key)
+
+
 @cache
 def four_corner_library(
     slip: float = 0.01,
@@ -39,8 +44,7 @@ def four_corner_library(
     reward_key: str = "pair",
 ) -> TaskLibrary:
     """The paper's four-corner suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
-    suite = four_corner_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
-    return _learn(suite, samples_per_pair, seed, reward_key)
+    return _learned(four_corner_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)
 
 
 @cache
@@ -54,5 +58,4 @@ def single_goal_library(
     reward_key: str = "pair",
 ) -> TaskLibrary:
     """The paper's single-goal suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
-    suite = single_goal_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
-    return _learn(suite, samples_per_pair, seed, reward_key)
+    return _learned(single_goal_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)

@@ -24,40 +24,29 @@ def _first_bad(mask: np.ndarray) -> str:
     return "" if not index else f" at index {index}"
 
 
-def check_finite(name: str, x) -> None:
-    """Raise ``ValueError`` when a concrete ``x`` holds NaN or infinity."""
+def _check_entries(name: str, x, holds, requirement: str) -> None:
+    """Raise ``ValueError`` naming the first concrete entry of ``x`` where ``holds`` fails."""
     value = concrete(x)
     if value is None:
         return
-    bad = ~np.isfinite(value)
+    bad = ~holds(value)
     if bad.any():
-        raise ValueError(
-            f"{name} must be finite; got {value[bad].flat[0]!r}{_first_bad(bad)}"
-        )
+        raise ValueError(f"{name} must be {requirement}; got {value[bad].flat[0]!r}{_first_bad(bad)}")
+
+
+def check_finite(name: str, x) -> None:
+    """Raise ``ValueError`` when a concrete ``x`` holds NaN or infinity."""
+    _check_entries(name, x, np.isfinite, "finite")
 
 
 def check_positive(name: str, x) -> None:
     """Raise ``ValueError`` unless every concrete entry of ``x`` is finite and > 0."""
-    value = concrete(x)
-    if value is None:
-        return
-    bad = ~(np.isfinite(value) & (value > 0))
-    if bad.any():
-        raise ValueError(
-            f"{name} must be finite and > 0; got {value[bad].flat[0]!r}{_first_bad(bad)}"
-        )
+    _check_entries(name, x, lambda v: np.isfinite(v) & (v > 0), "finite and > 0")
 
 
 def check_nonnegative(name: str, x) -> None:
     """Raise ``ValueError`` unless every concrete entry of ``x`` is finite and >= 0."""
-    value = concrete(x)
-    if value is None:
-        return
-    bad = ~(np.isfinite(value) & (value >= 0))
-    if bad.any():
-        raise ValueError(
-            f"{name} must be finite and >= 0; got {value[bad].flat[0]!r}{_first_bad(bad)}"
-        )
+    _check_entries(name, x, lambda v: np.isfinite(v) & (v >= 0), "finite and >= 0")
 
 
 def check_broadcastable(names: tuple[str, ...], *arrays) -> tuple[int, ...]:
