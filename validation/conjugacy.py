@@ -14,22 +14,25 @@ quantity       exact                        :math:`f` of a draw
 ``mean_S2``    :math:`\beta'/(\alpha'-1)`   :math:`1/\lambda`
 =============  ===========================  ==============================
 
-and :math:`z = (\hat q - q)/\mathrm{MCSE}`, with the MCSE, ESS and R-hat of
-:math:`f` from ArviZ (``az.mcse(method="mean")``, ``az.ess(method="mean")``,
-rank-normalised split ``az.rhat``). For a variance, :math:`f` is centred on the
-sample mean and the MCSE is that of the mean of the squared deviations; the
-centring's own error changes the estimate by :math:`O(1/\mathrm{ESS})`, far
-below one MCSE (:math:`O(1/\sqrt{\mathrm{ESS}})`).
+and :math:`z = (\hat q - q)/\mathrm{MCSE}`, judged by
+:func:`btlt_ppl.validation.mcmc.compare_with_mcmc`, that is the package's
+published :func:`btlt_ppl.testing.mcmc_z_test` (ArviZ's MCSE and ESS of the
+mean of :math:`f`, a Student-t reference with ESS/3.5 degrees of freedom,
+Bonferroni over the five quantities at the family-wise rate ``MCMC_ALPHA``),
+with rank-normalised split ``az.rhat`` beside it. For a variance, :math:`f`
+is centred on the sample mean and the MCSE is that of the mean of the
+squared deviations; the centring's own error changes the estimate by
+:math:`O(1/\mathrm{ESS})`, far below one MCSE (:math:`O(1/\sqrt{\mathrm{ESS}})`).
 
 Alongside, Kolmogorov-Smirnov tests compare draws, thinned to about one per
 effective sample, with the exact marginals: Student-t for :math:`M`
 (:func:`btlt_ppl.mean_marginal`) and Gamma for :math:`\lambda`.
 
-False-alarm rates of the checks on a correct posterior: :math:`|z| \le 4` fails
-with probability :math:`6.3 \times 10^{-5}` per quantity (normal tail), the KS
-test with probability ``KS_LEVEL`` = 0.001 per marginal; over the five
-quantities, two marginals and three datasets of :func:`run_conjugacy` that is
-about 0.7 % at most for a fresh seed.
+False-alarm rates of the checks on a correct posterior: the z-tests of the
+suite's five MCMC cases fail with probability at most ``SUITE_ALPHA`` = 0.001
+together (``MCMC_ALPHA`` = 2e-4 per case), the KS test with probability
+``KS_LEVEL`` = 0.001 per marginal; over the three datasets of
+:func:`run_conjugacy` that is about 0.7 % at most for a fresh seed.
 """
 
 from __future__ import annotations
@@ -57,6 +60,7 @@ from btlt_ppl.inference.normal_gamma import (
 )
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
+from btlt_ppl.validation.mcmc import MCMC_ALPHA, compare_with_mcmc
 from btlt_ppl.validation.results import make_result
 from btlt_ppl.validation.task_identity import CASES as TASK_IDENTITY_CASES
 from btlt_ppl.validation.task_identity import task_identity_conjugacy
@@ -94,7 +98,6 @@ QUANTITIES = ("mean_M", "var_M", "mean_lambda", "var_lambda", "mean_S2")
 
 #: Level of the KS tests: the false-alarm rate per marginal.
 KS_LEVEL = 1e-3
-Z_MAX = 4.0
 R_HAT_MAX = 1.01
 ESS_MIN = 400
 
@@ -172,7 +175,7 @@ def normal_gamma_conjugacy(
         A labelled result (:mod:`btlt_ppl.validation.results`): ``exact``,
         ``estimate``, ``mcse``, ``z``, ``r_hat`` and ``ess`` over ``quantity``;
         ``ks_statistic`` and ``ks_pvalue`` over ``marginal``; the exact
-        ``posterior`` over ``param``; ``num_divergent``; checks ``z_below_4``,
+        ``posterior`` over ``param``; ``num_divergent``; checks ``matches_mcmc``,
         ``r_hat_below_1_01``, ``ess_above_400``, ``ks_pvalue_above_0_001`` and
         ``no_divergences``.
 
@@ -198,17 +201,15 @@ def normal_gamma_conjugacy(
 
     draws = _functionals(samples)
     exact = _exact(exact_ng)
-    estimate = _stacked(draws.mean(_SAMPLE_DIMS))
     dims = list(_SAMPLE_DIMS)
-    mcse = _stacked(az.mcse(draws, sample_dims=dims, method="mean"))
-    ess = _stacked(az.ess(draws, sample_dims=dims, method="mean"))
+    comparison = compare_with_mcmc(exact, np.stack([draws[q].values for q in QUANTITIES], axis=-1))
     r_hat = _stacked(az.rhat(draws, sample_dims=dims))
-    z = (estimate - exact) / mcse
+    estimate, mcse, ess, z = comparison.estimate, comparison.mcse, comparison.ess, comparison.z
     ks_statistic, ks_pvalue, stride = _ks(samples, exact_ng)
     num_divergent = int(np.sum(samples["diverging"]))
 
     checks = {
-        "z_below_4": bool(np.all(np.abs(z) <= Z_MAX)),
+        "matches_mcmc": comparison.passed,
         "r_hat_below_1_01": bool(np.all(r_hat < R_HAT_MAX)),
         "ess_above_400": bool(np.all(ess > ESS_MIN)),
         "ks_pvalue_above_0_001": bool(np.all(ks_pvalue > KS_LEVEL)),
@@ -221,19 +222,21 @@ def normal_gamma_conjugacy(
         seed=seed,
         posterior_fn=getattr(posterior_fn, "__qualname__", repr(posterior_fn)),
         ks_level=KS_LEVEL,
+        mcmc_alpha=MCMC_ALPHA,
         ks_thinning=stride,
         **sizes,
     )
     q, marg = ("quantity",), ("marginal",)
     data_vars = dict(
         exact=(q, exact), estimate=(q, estimate), mcse=(q, mcse), z=(q, z), r_hat=(q, r_hat), ess=(q, ess),
+        p_value=(q, comparison.p_value), z_threshold=(q, comparison.z_threshold), p_level=((), comparison.level),
         ks_statistic=(marg, ks_statistic), ks_pvalue=(marg, ks_pvalue),
         posterior=(("param",), np.array([float(v) for v in exact_ng])),
         num_divergent=((), num_divergent),
     )
     coords = dict(quantity=list(QUANTITIES), marginal=["M", "lambda"], param=list(NormalGamma._fields))
     margins = {
-        "z_below_4": (float(np.max(np.abs(z))), Z_MAX),
+        "matches_mcmc": (float(np.min(comparison.p_value)), comparison.level),
         "r_hat_below_1_01": (float(np.max(r_hat)), R_HAT_MAX),
         "ess_above_400": (float(np.min(ess)), ESS_MIN),
         "ks_pvalue_above_0_001": (float(np.min(ks_pvalue)), KS_LEVEL),
@@ -305,30 +308,43 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
 
 #: What a reader looks for in each figure of :func:`plot`.
 HOW_TO_READ = {
-    "z_scores": "One bar per closed-form quantity and case: (MCMC estimate - exact) / MCSE. Bars inside the dashed "
-    "lines at |z| = 4 agree within Monte Carlo error; a red bar is a closed form (or sampler) that disagrees.",
+    "z_scores": "One bar per closed-form quantity and case: (MCMC estimate - exact) / MCSE. The ticks at each bar "
+    "mark the largest passing |z| of the z-test (Student-t with ESS/3.5 degrees of freedom, Bonferroni over the "
+    "case's quantities at a family-wise false-alarm rate of 0.001); a red bar is a closed form (or sampler) that "
+    "disagrees.",
 }
 
 
+def _comparisons(result: xr.DataTree) -> list[tuple[str, float, float, bool]]:
+    """``(label, z, largest passing |z|, passed)`` of every compared quantity in ``result``."""
+    rows = []
+    for path, node in result.subtree_with_keys:
+        ds = node.to_dataset()
+        if "z" not in ds.data_vars:
+            continue
+        dim = ds.z.dims[0]
+        passed = ds.p_value.values >= float(ds.p_level)
+        rows += [
+            (f"{path} {name}", float(z), float(t), bool(ok))
+            for name, z, t, ok in zip(ds[dim].values, ds.z.values, ds.z_threshold.values, passed)
+        ]
+    return rows
+
+
 def plot(result: xr.DataTree) -> dict:
-    """z-scores of every exact-versus-MCMC comparison, one bar per quantity and case."""
+    """z-scores of every exact-versus-MCMC comparison, one bar per quantity and case, with its bound."""
     import matplotlib.pyplot as plt
 
-    nodes = [(path, node.to_dataset()) for path, node in result.subtree_with_keys if "z" in node.data_vars]
-    fig, ax = plt.subplots(figsize=(8, 0.35 * sum(ds.z.size for _, ds in nodes) + 1.5))
-    labels, values = [], []
-    for path, ds in nodes:
-        dim = ds.z.dims[0]
-        for name, z in zip(ds[dim].values, ds.z.values):
-            labels.append(f"{path} {name}")
-            values.append(float(z))
-    colors = ["tab:red" if abs(v) > Z_MAX else "tab:blue" for v in values]
-    ax.barh(range(len(values)), values, color=colors)
+    rows = _comparisons(result)
+    fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.5))
+    labels, values, bounds, ok = zip(*rows) if rows else ((), (), (), ())
+    ax.barh(range(len(values)), values, color=["tab:blue" if good else "tab:red" for good in ok])
     ax.set_yticks(range(len(values)), labels, fontsize=7)
-    for edge in (-Z_MAX, Z_MAX):
-        ax.axvline(edge, color="k", ls="--", lw=0.8)
+    for sign in (-1, 1):
+        ax.scatter([sign * b for b in bounds], range(len(bounds)), marker="|", color="k", s=80)
+    ax.axvline(0, color="k", lw=0.5)
     ax.set_xlabel("z = (MCMC estimate - exact) / MCSE")
-    ax.set_title("Closed forms against MCMC (|z| <= 4 passes)")
+    ax.set_title("Closed forms against MCMC (ticks: the z-test's bound per quantity)")
     ax.invert_yaxis()
     fig.tight_layout()
     return {"z_scores": fig}
@@ -336,17 +352,11 @@ def plot(result: xr.DataTree) -> dict:
 
 def describe(result: xr.DataTree) -> str:
     """A short paragraph of what the numbers show: how many comparisons, the largest ``|z|``, any failure."""
-    rows = []
-    for path, node in result.subtree_with_keys:
-        ds = node.to_dataset()
-        if "z" not in ds.data_vars:
-            continue
-        dim = ds.z.dims[0]
-        rows += [(f"{path} {name}", float(z)) for name, z in zip(ds[dim].values, ds.z.values)]
+    rows = _comparisons(result)
     if not rows:
         return "<p>No exact-versus-MCMC comparison in this result.</p>"
-    label, worst = max(rows, key=lambda row: abs(row[1]))
-    failed = [name for name, z in rows if abs(z) > Z_MAX]
+    label, worst, _, _ = max(rows, key=lambda row: abs(row[1]))
+    failed = [name for name, _, _, ok in rows if not ok]
     verdict = (
         "every one within the bound"
         if not failed
@@ -354,5 +364,7 @@ def describe(result: xr.DataTree) -> str:
     )
     return (
         f"<p>{len(rows)} closed-form quantities compared with MCMC estimates, each as "
-        f"z = (estimate - exact) / MCSE: {verdict}. The largest |z| is {abs(worst):.2f} ({label}).</p>"
+        f"z = (estimate - exact) / MCSE against the published z-test (btlt_ppl.testing.mcmc_z_test, "
+        f"family-wise false-alarm rate {MCMC_ALPHA:g} per case): {verdict}. The largest |z| is "
+        f"{abs(worst):.2f} ({label}).</p>"
     )

@@ -5,9 +5,9 @@ A result is an :class:`xarray.Dataset`:
 - data variables hold the figures of merit (exact value, estimate, MCSE, ...)
   over named dimensions;
 - the boolean data variable ``check_passed`` over the dimension ``check``
-  holds the named pass/fail checks (``z_below_4``, ``r_hat_below_1_01``, ...;
+  holds the named pass/fail checks (``matches_mcmc``, ``r_hat_below_1_01``, ...;
   xarray forbids a data variable named like its dimension, hence the two
-  names): ``ds.check_passed.sel(check="z_below_4")``;
+  names): ``ds.check_passed.sel(check="matches_mcmc")``;
 - optionally ``check_value`` and ``check_threshold`` over ``check``: the
   number each check compares and the bound it compares it with (NaN where a
   check records none), so that a saved result says by how much a check

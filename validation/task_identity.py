@@ -20,10 +20,12 @@ The enumeration case is exact: NumPyro multiplies Student-t predictives
 reward by reward and sums the task out, the closed form divides normalising
 constants key by key, and both must agree to ``ENUMERATION_TOL``. The MCMC
 cases compare :math:`\hat p_i` with the exact :math:`p_i` by
-:math:`z = (\hat p_i - p_i)/\mathrm{MCSE}_i` with ArviZ's MCSE, ESS and R-hat
-of the per-draw estimate. Where a task is never (or always) drawn, ArviZ's
-MCSE is 0; the i.i.d. binomial error :math:`\sqrt{p_i(1 - p_i)/N}` at the
-exact probability then stands in, a lower bound on any chain's error.
+:math:`z = (\hat p_i - p_i)/\mathrm{MCSE}_i` through
+:func:`btlt_ppl.validation.mcmc.compare_with_mcmc`, the package's published
+:func:`btlt_ppl.testing.mcmc_z_test` (ArviZ's MCSE and ESS, Student-t with
+ESS/3.5 degrees of freedom, Bonferroni over the tasks at family-wise rate
+``MCMC_ALPHA``), with ArviZ's R-hat beside it. A task never (or always) drawn
+has MCSE 0; the exact binomial tail of that run of draws judges it instead.
 
 The scenario (:func:`scenario`): 4 tasks, 6 keys, library means
 :math:`0.3 i` plus :math:`\mathcal N(0, 0.2^2)` noise, weak laws
@@ -35,8 +37,9 @@ above a few per cent for any seed (measured: at least 0.04 over seeds 0-19),
 where a rare task's Rao-Blackwellised estimate would be too skewed for its
 MCSE to describe.
 
-False alarms on a correct posterior: :math:`|z| \le 4` fails with probability
-:math:`6.3\times10^{-5}` per task, so about 0.05 % for the 8 of a run.
+False alarms on a correct posterior: the z-test fails with probability at
+most ``MCMC_ALPHA`` = 2e-4 per MCMC case (the conjugacy suite's family-wise
+0.001 over its five MCMC cases).
 """
 
 from __future__ import annotations
@@ -63,6 +66,7 @@ from btlt_ppl.models.task_identity import (
     task_identity_marginal_model,
     task_identity_model,
 )
+from btlt_ppl.validation.mcmc import MCMC_ALPHA, compare_with_mcmc
 from btlt_ppl.validation.results import make_result
 
 __all__ = [
@@ -81,7 +85,6 @@ COUNTS = np.array([0, 1, 2, 3, 2, 1])
 #: Spacing of the tasks' mean rewards.
 SPACING = 0.3
 
-Z_MAX = 4.0
 R_HAT_MAX = 1.01
 ESS_MIN = 400
 #: The enumeration and the closed form are two float64 computations of a sum
@@ -235,7 +238,7 @@ def task_identity_conjugacy(
     xarray.Dataset
         A labelled result: ``exact`` and ``estimate`` over ``task``, and for
         the MCMC cases ``mcse``, ``z``, ``r_hat``, ``ess`` and
-        ``num_divergent`` with checks ``z_below_4``, ``r_hat_below_1_01``,
+        ``num_divergent`` with checks ``matches_mcmc``, ``r_hat_below_1_01``,
         ``ess_above_400`` and ``no_divergences``; for ``"enumeration"`` the
         log evidences and the check ``enumeration_equals_closed_form_to_1e_8``.
 
@@ -269,20 +272,16 @@ def task_identity_conjugacy(
 
     draws = xr.Dataset({"p": (_SAMPLE_DIMS + ("task",), per_draw)})
     dims = list(_SAMPLE_DIMS)
-    estimate = draws["p"].mean(dims).values
-    mcse = az.mcse(draws, sample_dims=dims, method="mean")["p"].values
-    binomial = np.sqrt(exact * (1 - exact) / (num_chains * num_samples))
-    mcse = np.where(mcse > 0, mcse, binomial)
-    ess = az.ess(draws, sample_dims=dims, method="mean")["p"].values
+    comparison = compare_with_mcmc(exact, per_draw)
+    estimate, mcse, ess, z = comparison.estimate, comparison.mcse, comparison.ess, comparison.z
     r_hat = az.rhat(draws, sample_dims=dims)["p"].values
-    z = (estimate - exact) / mcse
     num_divergent = int(np.sum(samples["diverging"]))
     # A task drawn in every or no draw has an undefined R-hat (NaN): it then
     # carries no evidence of poor mixing, and z above still tests it.
     mixing = np.where(np.isnan(r_hat), 1.0, r_hat)
 
     checks = {
-        "z_below_4": bool(np.all(np.abs(z) <= Z_MAX)),
+        "matches_mcmc": comparison.passed,
         "r_hat_below_1_01": bool(np.all(mixing < R_HAT_MAX)),
         "ess_above_400": bool(np.all(np.nan_to_num(ess, nan=np.inf) > ESS_MIN)),
         "no_divergences": num_divergent == 0,
@@ -293,6 +292,9 @@ def task_identity_conjugacy(
         "estimate": (t, estimate),
         "mcse": (t, mcse),
         "z": (t, z),
+        "p_value": (t, comparison.p_value),
+        "z_threshold": (t, comparison.z_threshold),
+        "p_level": ((), comparison.level),
         "r_hat": (t, r_hat),
         "ess": (t, ess),
         "num_divergent": ((), num_divergent),
@@ -301,8 +303,11 @@ def task_identity_conjugacy(
         f"conjugacy/task_identity/{case}",
         data_vars,
         checks,
-        _settings(case, seed, sampler=sampler, log_likelihood_fn=_name(log_likelihood_fn), **sizes),
+        _settings(
+            case, seed, sampler=sampler, log_likelihood_fn=_name(log_likelihood_fn), mcmc_alpha=MCMC_ALPHA, **sizes
+        ),
         {"task": np.arange(NUM_TASKS)},
+        {"matches_mcmc": (float(np.min(comparison.p_value)), comparison.level)},
     )
 
 

@@ -70,9 +70,9 @@ def test_diagnose_reproduces_summary_json_and_exits_zero(tmp_path, monkeypatch, 
     summary = json.loads((out / "summary.json").read_text())
     assert {c["check"]: c["passed"] for c in got["checks"]} == summary["suites"]["demo"]["checks"]
     assert diag.exit_code == (0 if summary["passed"] else 1)
-    z = next(c for c in got["checks"] if c["check"] == "normal/z_below_4")
-    assert z["value"] == pytest.approx(float(np.max(np.abs(result.z))))
-    assert z["threshold"] == 4.0
+    z = next(c for c in got["checks"] if c["check"] == "normal/matches_mcmc")
+    assert z["value"] == pytest.approx(float(np.min(result.p_value)))
+    assert z["threshold"] == pytest.approx(float(result.p_level))
 
 
 def test_diagnose_of_a_passing_report_exits_zero(tmp_path, monkeypatch):

@@ -5,8 +5,9 @@ import pytest
 import xarray as xr
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.validation.conjugacy import QUANTITIES, normal_gamma_conjugacy, run_conjugacy
+from btlt_ppl.validation.conjugacy import QUANTITIES, SUITES, normal_gamma_conjugacy, run_conjugacy
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
+from btlt_ppl.validation.mcmc import MCMC_ALPHA, NUM_MCMC_CASES, SUITE_ALPHA
 from btlt_ppl.validation.results import (
     all_passed,
     failed_checks,
@@ -32,11 +33,22 @@ def test_closed_form_agrees_with_nuts_on_every_dataset(conjugacy):
 def test_result_labels_every_quantity_and_check(conjugacy):
     ds = conjugacy["normal_gamma/slip_mixture"].to_dataset()
     assert list(ds.quantity.values) == list(QUANTITIES)
-    assert set(ds.check.values) == {"z_below_4", "r_hat_below_1_01", "ess_above_400", "ks_pvalue_above_0_001",
+    assert set(ds.check.values) == {"matches_mcmc", "r_hat_below_1_01", "ess_above_400", "ks_pvalue_above_0_001",
                                     "no_divergences"}
-    assert np.all(np.abs(ds.z) <= 4) and np.all(ds.ess > 400) and np.all(ds.r_hat < 1.01)
+    assert np.all(np.abs(ds.z) <= ds.z_threshold) and np.all(ds.ess > 400) and np.all(ds.r_hat < 1.01)
+    # The check is the published test: its p-values and bounds are mcmc_z_test's on the same functionals.
+    assert float(ds.p_level) == pytest.approx(MCMC_ALPHA / len(QUANTITIES))
+    assert np.all(ds.p_value >= ds.p_level)
     assert result_settings(ds)["dataset"] == "slip_mixture"
     assert result_settings(ds)["seed"] == 0
+
+
+def test_the_suite_wide_false_alarm_rate_counts_every_mcmc_case(conjugacy):
+    # Bonferroni over the cases holds the suite's rate only if every MCMC case is counted.
+    mcmc_cases = [path for path, node in conjugacy.subtree_with_keys if "p_level" in node.data_vars]
+    assert len(mcmc_cases) == NUM_MCMC_CASES
+    assert MCMC_ALPHA * NUM_MCMC_CASES == pytest.approx(SUITE_ALPHA)
+    assert set(SUITES) == {"normal_gamma", "task_identity"}
 
 
 def posterior_without_shrinkage(prior, stats):
@@ -49,7 +61,7 @@ def posterior_without_shrinkage(prior, stats):
 @pytest.mark.parametrize("dataset", sorted(DATASETS))
 def test_a_posterior_without_the_shrinkage_term_fails(dataset):
     ds = normal_gamma_conjugacy(dataset, posterior_fn=posterior_without_shrinkage)
-    assert "z_below_4" in failed_checks(ds)
+    assert "matches_mcmc" in failed_checks(ds)
     assert not all_passed(ds)
     # E[lambda] is the quantity most sensitive to beta'.
     assert abs(float(ds.z.sel(quantity="mean_lambda"))) > 10
