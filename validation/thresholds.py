@@ -54,12 +54,8 @@ falsely flagged, and the paper's claim that ignoring pairs with 6 or fewer
 samples lowers false novelty (both pair-keyed); and that transition keys flag
 fewer library runs over the grid. Whether the defaults detect held-out tasks
 better than they falsely flag library ones is recorded in ``claim_holds``, not
-gated: with pair-keyed statistics at slip 0.01 they do not (the z-test is
-fooled by slip mixtures seen a handful of times, which flag library and
-held-out targets alike, while the goal pairs that tell tasks apart rarely reach
-7 samples), a finding rather than a defect. Transition-keyed at slip 0.01 the
-defaults flag no library run but detect few held-out ones: a goal transition
-is rarely seen 7 times; smaller ``min_samples`` trade the two.
+gated: it is a finding about the paper's test, which the report and the README
+state, not a property a correct implementation must have.
 """
 
 from __future__ import annotations
