@@ -59,14 +59,29 @@ def check_broadcastable(names: tuple[str, ...], *arrays) -> tuple[int, ...]:
         raise ValueError(f"shapes do not broadcast: {listed}") from None
 
 
-def check_in_open_interval(name: str, x, low: float, high: float) -> None:
-    """Raise ``ValueError`` unless ``low < x < high`` for a concrete scalar ``x``."""
+def check_in_open_interval(name: str, x, low: float, high: float, *, elementwise: bool = False) -> None:
+    """Raise unless ``low < x < high`` for a concrete ``x``: one real number, or with ``elementwise`` every entry of an array.
+
+    Raises
+    ------
+    TypeError
+        When ``x`` is not one real number (a string, a boolean, a complex
+        number, an array without ``elementwise``), or with ``elementwise``
+        not an array of real numbers.
+    ValueError
+        Naming ``name``, the interval and the first entry outside it.
+    """
     value = concrete(x)
     if value is None:
         return
-    check_real(name, x)
-    if not (np.isfinite(value) and low < value < high):
-        raise ValueError(f"{name} must lie in ({low}, {high}); got {value!r}")
+    if value.ndim == 0 or not elementwise:
+        check_real(name, x)
+    elif value.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must hold real numbers; got an array of dtype {value.dtype}")
+    bad = ~(np.isfinite(value) & (value > low) & (value < high))
+    if bad.any():
+        got = value if value.ndim == 0 else value[bad].flat[0].item()
+        raise ValueError(f"{name} must lie in ({low}, {high}); got {got!r}{_first_bad(bad)}")
 
 
 def check_count(name: str, value, low: int = 1, high: int | None = None):

@@ -530,9 +530,7 @@ jax.tree_util.register_dataclass(
 
 def _check_switch_prob(switch_prob, num_others: int, name: str = "switch_prob") -> None:
     value = concrete(switch_prob)
-    # One number, or each entry of a grid (check_in_open_interval takes one number).
-    for h in [switch_prob] if value is None or np.ndim(value) == 0 else np.ravel(value):
-        check_in_open_interval(name, h, 0.0, 1.0)
+    check_in_open_interval(name, switch_prob, 0.0, 1.0, elementwise=True)
     ceiling = num_others / (num_others + 1)
     if value is not None and np.any(value > ceiling * (1 + 1e-12)):
         raise ValueError(
