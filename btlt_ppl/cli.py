@@ -282,8 +282,8 @@ def diagnose(
 
 
 def _suite_rows(suites):
-    """``(name, module name)`` of every row of the suite registry."""
-    return [(entry.name, entry.module) for entry in suites]
+    """``(name, module name, row)`` of every row of the suite registry."""
+    return [(entry.name, entry.module, entry) for entry in suites]
 
 
 @app.command(name="list")
@@ -296,16 +296,18 @@ def list_suites() -> None:
 
     lines = ["| suite | title | profiles | est. tiny | est. quick | est. paper |", "|---|---|---|---|---|---|"]
     total = dict.fromkeys(build.PROFILES, 0.0)
-    for name, module_name in _suite_rows(build.SUITES):
+    for name, module_name, row in _suite_rows(build.SUITES):
         module = module_name if not isinstance(module_name, str) else importlib.import_module(module_name)
-        quick = build.ESTIMATED_SECONDS.get(name)
         cells = []
         for profile in build.PROFILES:
-            seconds = None if quick is None else quick * build.PROFILE_SCALE[profile]
+            seconds = row.estimated_seconds(profile)
             total[profile] += seconds or 0.0
             cells.append("?" if seconds is None else f"~{seconds:.0f} s")
         profiles = ", ".join(getattr(module, "SIZES", {}))
         lines.append(f"| {name} | {getattr(module, 'TITLE', name)} | {profiles} | " + " | ".join(cells) + " |")
     lines.append("| all | | | " + " | ".join(f"~{total[p]:.0f} s" for p in build.PROFILES) + " |")
     typer.echo("\n".join(lines))
-    typer.echo("Estimates: quick from the README's measured quick run (2-core machine); tiny and paper are rough scalings of it.")
+    typer.echo(
+        "Estimates: quick from the registry's measured warm quick run (2-core machine); "
+        "tiny and paper are rough scalings of it."
+    )

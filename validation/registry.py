@@ -5,7 +5,8 @@ A validation suite is a module that follows :class:`Suite`: a ``TITLE``, its
 labelled result (:mod:`btlt_ppl.validation.results`), ``plot(result)`` drawing
 figures from the saved result only, and ``describe(result)`` saying what the
 numbers show. :data:`SUITES` lists them in report order, with the options each
-``run`` accepts; the report and the CLI read this table.
+``run`` accepts and its estimated wall time; the report (its progress bar's
+ETA) and the CLI (``btlt list``) read this table.
 """
 
 from __future__ import annotations
@@ -17,7 +18,11 @@ from typing import Protocol
 
 from btlt_ppl.validation.sizes import PROFILES
 
-__all__ = ["PROFILES", "SUITES", "Suite", "SuiteEntry", "entry", "load"]
+__all__ = ["PROFILES", "PROFILE_SCALE", "SUITES", "Suite", "SuiteEntry", "entry", "load"]
+
+#: Rough wall-time factor of a profile relative to quick (not measured per suite:
+#: an order of magnitude for the ETA).
+PROFILE_SCALE = {"tiny": 0.2, "quick": 1.0, "paper": 20.0}
 
 
 class Suite(Protocol):
@@ -47,12 +52,29 @@ class SuiteEntry:
         Its ``run`` takes ``reward_key`` (the keying of the library it localizes with).
     runner : bool
         Its ``run`` takes ``runner``, a :class:`~btlt_ppl.validation.sweeps.SweepRunner`.
+    quick_seconds : float, optional
+        Measured wall seconds of the suite at the quick profile, seed 0, in a
+        ``btlt report`` with a warm persistent compilation cache; ``None`` when
+        not measured.
     """
 
     name: str
     module: str
     reward_key: bool = False
     runner: bool = False
+    quick_seconds: float | None = None
+
+    def estimated_seconds(self, profile: str) -> float | None:
+        """:attr:`quick_seconds` scaled to ``profile`` by :data:`PROFILE_SCALE`, or ``None`` when unmeasured.
+
+        Raises
+        ------
+        ValueError
+            For a profile outside :data:`PROFILES`.
+        """
+        if profile not in PROFILE_SCALE:
+            raise ValueError(f"profile must be one of {PROFILES}; got {profile!r}")
+        return None if self.quick_seconds is None else self.quick_seconds * PROFILE_SCALE[profile]
 
     def options(self, *, reward_key: str, runner) -> dict:
         """The keyword options of this suite's ``run``, from the report's settings."""
@@ -64,18 +86,19 @@ class SuiteEntry:
         return out
 
 
-#: The report's suites, in report order.
+#: The report's suites, in report order. ``quick_seconds``: the warm quick
+#: report of the README's "Report speed" section (2-core machine).
 SUITES = (
-    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy"),
-    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True),
-    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True),
-    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True),
-    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True),
-    SuiteEntry("similarity", "btlt_ppl.validation.similarity"),
-    SuiteEntry("novelty", "btlt_ppl.validation.novelty"),
-    SuiteEntry("transfer", "btlt_ppl.validation.transfer"),
-    SuiteEntry("tracking", "btlt_ppl.validation.tracking"),
-    SuiteEntry("active", "btlt_ppl.validation.active"),
+    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=20.2),
+    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=13.0),
+    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=29.3),
+    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.9),
+    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.8),
+    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=7.5),
+    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=78.9),
+    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=10.2),
+    SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=32.9),
+    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=29.5),
 )
 
 

@@ -41,13 +41,13 @@ from pathlib import Path
 
 from btlt_ppl.inference.checks import check_count
 from btlt_ppl.report.html import render_page
-from btlt_ppl.validation.registry import PROFILES, SUITES, SuiteEntry, entry, load
+from btlt_ppl.validation.registry import PROFILE_SCALE, PROFILES, SUITES, SuiteEntry, entry, load
 from btlt_ppl.validation.results import versions as result_versions
 
 __all__ = [
-    "ESTIMATED_SECONDS",
     "MAX_SEED",
     "PROFILES",
+    "PROFILE_SCALE",
     "REPORT_MARKER",
     "RESULTS_FILE",
     "SUITES",
@@ -67,23 +67,8 @@ MAX_SEED = 2**32 - 1
 #: The combined results file beside ``index.html``.
 RESULTS_FILE = "results.nc"
 
-#: Wall seconds of each suite at the quick profile, seed 0, from the quick run
-#: that the README's Quick start tabulates (2-core machine); the progress bar's
-#: ETA and ``btlt list`` use them, and other profiles scale by :data:`PROFILE_SCALE`.
-ESTIMATED_SECONDS = {
-    "conjugacy": 30.0,
-    "sbc": 27.4,
-    "slip": 43.2,
-    "thresholds": 27.3,
-    "calibration": 15.0,
-    "similarity": 16.0,
-    "novelty": 92.2,
-    "transfer": 17.3,
-}
-
-#: Rough wall-time factor of a profile relative to quick (not measured per suite:
-#: an order of magnitude for the ETA).
-PROFILE_SCALE = {"tiny": 0.2, "quick": 1.0, "paper": 20.0}
+#: ETA of a suite whose registry row has no measured time.
+UNMEASURED_SECONDS = 30.0
 
 
 class ReportError(ValueError):
@@ -240,7 +225,8 @@ def build_report(
     suites : sequence of str, optional
         A subset of :data:`SUITES` (default all).
     progress : bool
-        Show a progress bar over the suites (ETA from :data:`ESTIMATED_SECONDS`)
+        Show a progress bar over the suites (ETA from the registry rows'
+        :meth:`~btlt_ppl.validation.registry.SuiteEntry.estimated_seconds`)
         and each suite's own bars.
     scheduler : str, optional
         Address of a Dask scheduler (``"tcp://host:8786"``) to run the suites'
@@ -312,8 +298,10 @@ def build_report(
         outcomes = []
         from tqdm import tqdm
 
-        scale = PROFILE_SCALE[profile]
-        estimate = {name: ESTIMATED_SECONDS.get(name, 30.0) * scale for name in names}
+        estimate = {}
+        for name in names:
+            seconds = entry(name, SUITES).estimated_seconds(profile)
+            estimate[name] = UNMEASURED_SECONDS * PROFILE_SCALE[profile] if seconds is None else seconds
         with dask_client(scheduler, dask_local) as client, tqdm(
             total=round(sum(estimate.values())),
             unit="s",

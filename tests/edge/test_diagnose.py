@@ -123,6 +123,8 @@ def test_list_shows_every_suite_with_its_profiles_and_estimates():
     assert result.exit_code == 0, result.output
     for row in build.SUITES:
         assert f"| {row.name} |" in result.output
+        line = next(li for li in result.output.splitlines() if li.startswith(f"| {row.name} |"))
+        assert f"| ~{row.quick_seconds:.0f} s |" in line
     assert "tiny, quick, paper" in result.output and "| all |" in result.output
 
 

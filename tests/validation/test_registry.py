@@ -39,3 +39,13 @@ def test_a_module_without_the_contract_is_refused(monkeypatch):
     partial.SIZES = {"quick": {}}
     with pytest.raises(TypeError, match=r"no SIZES for profile\(s\) \['tiny', 'paper'\]"):
         registry.load(registry.SuiteEntry("partial", "partial_suite"))
+
+
+def test_every_row_carries_a_measured_quick_time_that_scales_by_profile():
+    for row in registry.SUITES:
+        assert row.quick_seconds is not None and row.quick_seconds > 0, row.name
+        assert row.estimated_seconds("quick") == row.quick_seconds
+        assert row.estimated_seconds("paper") == row.quick_seconds * registry.PROFILE_SCALE["paper"]
+    assert registry.SuiteEntry("x", "x").estimated_seconds("tiny") is None
+    with pytest.raises(ValueError, match="profile must be one of"):
+        registry.SUITES[0].estimated_seconds("huge")
