@@ -101,8 +101,11 @@ def check_out_folder(out: Path) -> Path:
     return out
 
 
-#: Compilations faster than this are not worth a disk round trip.
-CACHE_MIN_COMPILE_SECONDS = 0.5
+#: Every compiled program goes to the persistent cache: a suite compiles hundreds
+#: of small ones (NumPyro's and eager ``jax.numpy`` ops, each well under 0.5 s),
+#: and reading one back costs a few milliseconds where compiling it again costs
+#: a tenth of a second or more; above a threshold they would be recompiled on every run.
+CACHE_MIN_COMPILE_SECONDS = 0.0
 
 
 def compilation_cache_dir() -> Path:

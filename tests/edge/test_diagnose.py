@@ -141,6 +141,8 @@ def test_cli_turns_on_the_persistent_cache_in_the_user_cache_folder(tmp_path, mo
     monkeypatch.setattr(cli.jax.config, "update", lambda name, value: calls.append((name, value)))
     assert runner.invoke(cli.app, ["list"]).exit_code == 0
     assert ("jax_compilation_cache_dir", str(tmp_path / "btlt_ppl" / "jax")) in calls
+    # Every program is cached, the small ones included: a warm report recompiles nothing.
+    assert ("jax_persistent_cache_min_compile_time_secs", 0.0) in calls
     calls.clear()
     assert runner.invoke(cli.app, ["--no-cache", "list"]).exit_code == 0
     assert [name for name, _ in calls] == ["jax_enable_x64"]
