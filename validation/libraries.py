@@ -3,6 +3,10 @@
 Building a thoroughly learned 14-task library takes seconds; several suites
 need the same ones, so they are built once per process (``functools.cache``)
 from a seed and their sizes, and are therefore identical wherever they are used.
+The cache is keyed on the arguments with every default filled in and every
+number in one type, so ``four_corner_library()`` and
+``four_corner_library(slip=0.01, num_tasks=14, width=10, reward_key="pair")``
+are one library, built once in a ``btlt report`` process.
 """
 
 from __future__ import annotations
@@ -28,12 +32,20 @@ def _learn(suite, samples_per_pair: int, seed: int, reward_key: str) -> TaskLibr
     return build_library(suite, samples_per_pair=samples_per_pair, key=key, reward_key=reward_key)
 
 
+@cache
 def _learned(make_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key) -> TaskLibrary:
     suite = make_suite(num_tasks=num_tasks, slip=slip, key=seed, width=width, height=height)
     return _learn(suite, samples_per_pair, seed, reward_key)
 
 
-@cache
+def _shared(make_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key) -> TaskLibrary:
+    """:func:`_learned` cached on canonical arguments: one entry per library, however the caller spelled it."""
+    return _learned(
+        make_suite, float(slip), int(num_tasks), int(samples_per_pair), int(seed), int(width), int(height),
+        str(reward_key),
+    )
+
+
 def four_corner_library(
     slip: float = 0.01,
     num_tasks: int = 14,
@@ -44,10 +56,9 @@ def four_corner_library(
     reward_key: str = "pair",
 ) -> TaskLibrary:
     """The paper's four-corner suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
-    return _learned(four_corner_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)
+    return _shared(four_corner_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)
 
 
-@cache
 def single_goal_library(
     slip: float = 0.01,
     num_tasks: int = 14,
@@ -58,4 +69,4 @@ def single_goal_library(
     reward_key: str = "pair",
 ) -> TaskLibrary:
     """The paper's single-goal suite (seed ``seed``), learned thoroughly, keyed by ``reward_key``."""
-    return _learned(single_goal_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)
+    return _shared(single_goal_suite, slip, num_tasks, samples_per_pair, seed, width, height, reward_key)
