@@ -87,7 +87,7 @@ class SuiteEntry:
 
 
 #: The report's suites, in report order. ``quick_seconds``: the warm quick
-#: report of the README's "Report speed" section (2-core machine).
+#: report on an idle 2-core machine that the README's Quick start gives.
 SUITES = (
     SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=20.2),
     SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=13.0),
