@@ -1,4 +1,12 @@
-"""Test configuration: float64, a persistent XLA compilation cache, shared fixtures."""
+"""Test configuration: float64, a persistent XLA compilation cache, two workers, shared fixtures.
+
+``pytest`` runs the files on one xdist worker per core (``-n auto --dist
+loadfile`` in pyproject.toml): a file's module fixtures are built once, on one
+worker, and XLA compiles on one thread, so two workers nearly halve a
+compile-bound suite. A run of one file stays in this process (no workers to
+start). The persistent cache is shared by the workers: JAX writes each entry
+once under its key and treats an entry it cannot read as a miss.
+"""
 
 import os
 import sys
@@ -17,6 +25,66 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+
+#: Files scheduled first, longest first (their module fixtures run a suite, a
+#: figure module, a Dask cluster or notebooks), so that the two workers finish
+#: together; the rest keep their collection order.
+LONGEST_FIRST = (
+    "tests/validation/test_distributed.py",
+    "tests/models/test_task_identity.py",
+    "tests/validation/test_sbc.py",
+    "tests/test_notebooks.py",
+    "tests/paper_figures/test_paper_figures.py",
+    "tests/validation/test_validation_novelty.py",
+    "tests/validation/test_conjugacy.py",
+    "tests/edge/test_cli.py",
+    "tests/inference/test_evidence_direction.py",
+    "tests/envs/test_reward_keys.py",
+    "tests/paper_figures/test_fig_transfer_dendrogram.py",
+    "tests/testing/test_testing.py",
+    "tests/validation/test_thresholds.py",
+    "tests/inference/test_novelty_methods.py",
+    "tests/learning/test_rollout.py",
+    "tests/learning/test_active.py",
+    "tests/inference/test_tracking.py",
+    "tests/learning/test_rollout_record.py",
+)
+
+#: Files that share a session fixture run on one worker, which builds it once.
+SAME_WORKER = {
+    "tests/validation/test_conjugacy.py": "conjugacy_tiny",
+    "tests/edge/test_cli.py": "conjugacy_tiny",
+}
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: no workers for a run of one file, else xdist's one per core."""
+    named = {arg.split("::")[0] for arg in config.args}
+    if len(named) == 1 and Path(next(iter(named))).is_file():
+        return 0
+    return None
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadfile``, with the files of :data:`SAME_WORKER` grouped by the fixture they share."""
+    if config.getvalue("dist") != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class SharedFixtureScheduling(LoadFileScheduling):
+        def _split_scope(self, nodeid):
+            path = nodeid.split("::")[0]
+            return SAME_WORKER.get(path, path)
+
+    return SharedFixtureScheduling(config, log)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Move the files of :data:`LONGEST_FIRST` to the front, in that order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
 
 
 def _fake_suite(passed=True, interrupt=False, keyed=False):
@@ -65,3 +133,11 @@ def fake_report_suite(monkeypatch):
         monkeypatch.setattr(report, "SUITES", (SuiteEntry("fake", "fake_suite", reward_key=keyed),))
 
     return install
+
+
+@pytest.fixture(scope="session")
+def conjugacy_tiny():
+    """The conjugacy suite at its tiny sizes, seed 0 (every case's NUTS fit), computed once per process."""
+    from btlt_ppl.validation import conjugacy
+
+    return conjugacy.run("tiny", seed=0, progress=False)

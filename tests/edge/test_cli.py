@@ -11,11 +11,23 @@ from btlt_ppl.validation.results import all_passed, load_result, make_result
 runner = CliRunner()
 
 
-def test_conjugacy_prints_the_table_saves_it_and_exits_zero(tmp_path):
+def test_conjugacy_prints_the_table_saves_it_and_exits_zero(tmp_path, monkeypatch, conjugacy_tiny):
+    # The suite's own checks are tested on this result in tests/validation/test_conjugacy.py;
+    # here the command must ask for it with its profile and seed, print it, save it and exit 0.
+    from btlt_ppl.validation import conjugacy
+
+    asked = []
+
+    def run(profile="quick", seed=0, progress=True, **overrides):
+        asked.append((profile, seed, overrides))
+        return conjugacy_tiny
+
+    monkeypatch.setattr(conjugacy, "run", run)
     result = runner.invoke(cli.app, ["conjugacy", "--seed", "0", "--out", str(tmp_path), "--profile", "tiny"])
     assert result.exit_code == 0, result.output
     assert "conjugacy/normal_gamma/heavy_tailed (PASS)" in result.output
     assert all_passed(load_result(tmp_path / "conjugacy.nc"))
+    assert asked == [("tiny", 0, {})]
 
 
 @pytest.fixture

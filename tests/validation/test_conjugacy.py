@@ -5,7 +5,7 @@ import pytest
 import xarray as xr
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.validation.conjugacy import QUANTITIES, normal_gamma_conjugacy, run_conjugacy
+from btlt_ppl.validation.conjugacy import QUANTITIES, normal_gamma_conjugacy
 from btlt_ppl.validation.datasets import DATASETS, make_dataset
 from btlt_ppl.validation.results import (
     all_passed,
@@ -19,8 +19,8 @@ from btlt_ppl.validation.results import (
 
 
 @pytest.fixture(scope="module")
-def conjugacy():
-    return run_conjugacy(seed=0)
+def conjugacy(conjugacy_tiny):
+    return conjugacy_tiny
 
 
 def test_closed_form_agrees_with_nuts_on_every_dataset(conjugacy):
