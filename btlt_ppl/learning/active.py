@@ -64,6 +64,8 @@ from btlt_ppl.learning.library import TaskLibrary
 __all__ = [
     "ACTIVE_POLICIES",
     "PLANNED_POLICIES",
+    "REPLAN_SLOTS",
+    "SEED_AXIS",
     "ActiveModel",
     "PlanState",
     "act",
@@ -78,6 +80,10 @@ ACTIVE_POLICIES = ("info_greedy", "info_planned", "info_reward", "oracle")
 PLANNED_POLICIES = ("info_planned", "info_reward", "oracle")
 #: Sweeps of the planner: :math:`\gamma^{200}` is below :math:`10^{-4}` for :math:`\gamma \le 0.955`.
 PLAN_SWEEPS = 200
+#: How many seeds :func:`act` plans for at once inside a ``vmap`` over seeds.
+REPLAN_SLOTS = 1
+#: The name of :func:`~btlt_ppl.learning.rollout.run_localization`'s ``vmap`` over seeds.
+SEED_AXIS = "seed"
 
 
 class ActiveModel(NamedTuple):
@@ -226,21 +232,53 @@ def init_plan(model: ActiveModel, probs, policy: str) -> PlanState:
     return PlanState(plan(model, _reward_map(model, probs, policy)), probs, jnp.zeros((), jnp.int32))
 
 
-def act(key, model: ActiveModel, state: PlanState, obs, probs, policy: str):
+def _replan_across_seeds(model: ActiveModel, state: PlanState, probs, need, policy: str, axis_name, slots: int):
+    r"""Replan the seeds of the ``vmap`` axis ``axis_name`` that ``need`` it, ``slots`` plans at a time.
+
+    The flags and posteriors of all seeds are gathered (unbatched), so the
+    loop over rounds is a real :func:`jax.lax.while_loop` and each round plans
+    for ``slots`` waiting seeds only; each seed takes its own plan, so a seed's
+    plan is the one :func:`init_plan` makes for its posterior.
+    """
+    pending = jax.lax.all_gather(need, axis_name)
+    all_probs = jax.lax.all_gather(probs, axis_name)
+    me = jax.lax.axis_index(axis_name)
+    slots = min(slots, pending.shape[0])
+
+    def one_round(carry):
+        pending, q, plan_probs = carry
+        chosen = jnp.argsort(~pending, stable=True)[:slots]
+        valid = pending[chosen]
+        plans = jax.vmap(lambda p: plan(model, _reward_map(model, p, policy)))(all_probs[chosen])
+        hit = (chosen == me) & valid
+        mine = jnp.any(hit)
+        q = jnp.where(mine, plans[jnp.argmax(hit)], q)
+        plan_probs = jnp.where(mine, probs, plan_probs)
+        return pending.at[chosen].set(False), q, plan_probs
+
+    _, q, plan_probs = jax.lax.while_loop(lambda c: jnp.any(c[0]), one_round, (pending, state.q, state.probs))
+    return PlanState(q, plan_probs, jnp.where(need, 0, state.age))
+
+
+def act(key, model: ActiveModel, state: PlanState, obs, probs, policy: str, axis_name=None, slots: int = REPLAN_SLOTS):
     """One action of ``policy`` at state ``obs`` under posterior ``probs``: ``(action, state)``; pure.
 
-    Planned policies replan inside :func:`jax.lax.cond`; under ``vmap`` the
-    condition is batched and both branches run, so map over seeds instead.
+    A planned policy replans when the posterior has moved by more than
+    ``replan_tv`` in total variation since its plan, or the plan is
+    ``replan_every`` steps old. Alone, it replans inside :func:`jax.lax.cond`.
+    Under ``jax.vmap(..., axis_name=axis_name)`` a batched condition would
+    run the replanning at every step for every seed, so the seeds that need
+    it are gathered and planned for, ``slots`` at a time, only when some do;
+    each seed's actions are those it takes alone.
     """
     if policy == "info_greedy":
         return greedy_action(action_gains(model, probs, obs)[None], 0, key), state
     if policy != "oracle":
         moved = 0.5 * jnp.sum(jnp.abs(probs - state.probs)) > model.replan_tv
-        stale = state.age >= model.replan_every
-        state = jax.lax.cond(
-            moved | stale,
-            lambda: init_plan(model, probs, policy),
-            lambda: state,
-        )
+        need = moved | (state.age >= model.replan_every)
+        if axis_name is None:
+            state = jax.lax.cond(need, lambda: init_plan(model, probs, policy), lambda: state)
+        else:
+            state = _replan_across_seeds(model, state, probs, need, policy, axis_name, slots)
     action = greedy_action(state.q, obs, key)
     return action, state._replace(age=state.age + 1)

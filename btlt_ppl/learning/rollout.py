@@ -37,7 +37,7 @@ from btlt_ppl.inference.normal_gamma import NormalGamma
 from btlt_ppl.inference.priors import across_library_prior
 from btlt_ppl.learning.active import (
     ACTIVE_POLICIES,
-    PLANNED_POLICIES,
+    SEED_AXIS,
     ActiveModel,
     act,
     build_active_model,
@@ -183,6 +183,7 @@ def localization_scan(
     record: str = "full",
     record_every: int = 1,
     active: ActiveModel | None = None,
+    axis_name=None,
 ) -> StepRecord | FinalRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
@@ -190,7 +191,8 @@ def localization_scan(
     greedily on ``q_values[g]`` with :math:`g` the current BTLT argmax, and a
     uniform action with probability ``epsilon``; the information-directed
     policies of :mod:`btlt_ppl.learning.active` act on ``active`` and the
-    generative posterior. ``reward_key`` must be the
+    generative posterior (``axis_name``: the name of a ``vmap`` over seeds
+    around this scan, if any; :func:`~btlt_ppl.learning.active.act`). ``reward_key`` must be the
     keying of ``localizer``'s library. Keys per step:
     ``key_reset`` for the first start, then per step
     ``key_action, key_step = split(key_t)``.
@@ -221,7 +223,7 @@ def localization_scan(
             action = greedy_action(q_values[g], obs, key_action, epsilon)
         else:
             probs = localizer.posterior(loc_state, "generative")
-            action, plan_state = act(key_action, active, plan_state, obs, probs, policy)
+            action, plan_state = act(key_action, active, plan_state, obs, probs, policy, axis_name)
         next_obs, env_state, reward, done, info = world.step_auto_reset(
             key_step, env_state, action, params
         )
@@ -286,10 +288,11 @@ def _batched_scan(
     )
 
     def one(key):
-        return run(key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon, active=active)
+        return run(
+            key, params=params, localizer=localizer, q_values=q_values, epsilon=epsilon, active=active, axis_name=SEED_AXIS
+        )
 
-    # A planned policy replans under lax.cond, which vmap would turn into running both branches every step.
-    return jax.lax.map(one, keys) if policy in PLANNED_POLICIES else jax.vmap(one)(keys)
+    return jax.vmap(one, axis_name=SEED_AXIS)(keys)
 
 
 def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
@@ -415,8 +418,7 @@ def run_localization(
         Sizes.
     policy : {"random", "task_switching", "info_greedy", "info_planned", "info_reward", "oracle"}
         How the agent acts while localizing (:mod:`btlt_ppl.learning.active`;
-        ``"oracle"`` needs a library ``target``). Seeds are vmapped, and
-        mapped one after another for the planned policies.
+        ``"oracle"`` needs a library ``target``). Seeds are vmapped.
     methods : sequence of {"btlt", "trivial_bayes", "generative", "mse"}
         Which results to keep in the dataset (all are computed: they share
         one pass).

@@ -14,7 +14,7 @@ from test_information import quad_mutual_information  # noqa: E402
 
 from btlt_ppl.envs.exact import reward_outcomes
 from btlt_ppl.learning.active import PLAN_SWEEPS, act, action_gains, build_active_model, init_plan, plan
-from btlt_ppl.learning.rollout import run_localization
+from btlt_ppl.learning.rollout import localization_scan, make_localizer, run_localization
 from btlt_ppl.validation.libraries import four_corner_library
 
 PROBS = np.array([0.5, 0.3, 0.2])
@@ -87,6 +87,42 @@ def test_planned_policy_runs_in_run_localization_and_replans(library):
     _, kept = act(jax.random.key(0), model, state, 0, jnp.asarray(PROBS), "info_planned")
     np.testing.assert_allclose(np.asarray(kept.probs), PROBS)
     assert int(kept.age) == 1
+
+
+@pytest.mark.parametrize("slots", [1, 2, 5])
+def test_replanning_across_vmapped_seeds_gives_each_seed_its_own_plan(library, slots):
+    model = build_active_model(library, replan_tv=0.05)
+    old = init_plan(model, jnp.asarray(PROBS), "info_planned")
+    # Seeds 0, 2 and 3 moved past the threshold, 1 and 4 did not.
+    probs = jnp.asarray([[0.1, 0.1, 0.8], [0.5, 0.3, 0.2], [0.8, 0.1, 0.1], [0.2, 0.6, 0.2], [0.48, 0.32, 0.2]])
+    keys = jax.random.split(jax.random.key(1), 5)
+    alone = [act(k, model, old, 4, p, "info_planned") for k, p in zip(keys, probs)]
+    action, state = jax.vmap(
+        lambda k, p: act(k, model, old, 4, p, "info_planned", axis_name="seed", slots=slots), axis_name="seed"
+    )(keys, probs)
+    np.testing.assert_array_equal(np.asarray(action), [int(a) for a, _ in alone])
+    for j, (_, one) in enumerate(alone):
+        # The same value iteration for the same posterior: equal to rounding of a batched sum.
+        np.testing.assert_allclose(np.asarray(state.q[j]), np.asarray(one.q), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(state.probs[j]), np.asarray(one.probs))
+        assert int(state.age[j]) == int(one.age)
+    assert not np.allclose(np.asarray(state.q[0]), np.asarray(state.q[2]))
+
+
+def test_vmapped_planned_runs_equal_each_seed_run_alone(library):
+    ds = run_localization(library, None, 1, 80, 3, policy="info_planned", key=jax.random.key(5), methods=("btlt",))
+    model = build_active_model(library)
+    localizer = make_localizer(library)
+    q_values = jnp.asarray(library.q_values)
+    for j, key in enumerate(jax.random.split(jax.random.key(5), 3)):
+        alone = jax.jit(
+            lambda k: localization_scan(
+                k, library.world, library.task(1), localizer, q_values, 80, "info_planned",
+                reward_key="transition", active=model,
+            )
+        )(key)
+        np.testing.assert_array_equal(ds.pair.values[j], np.asarray(alone.pair))
+        np.testing.assert_allclose(ds.btlt.values[j], np.asarray(alone.probs_btlt), rtol=1e-12, atol=1e-14)
 
 
 def test_bad_settings_are_rejected(library):
