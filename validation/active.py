@@ -28,13 +28,14 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from btlt_ppl.envs.keys import key_index
+from btlt_ppl.inference.checks import check_in_open_interval
 from btlt_ppl.learning.active import ACTIVE_POLICIES
 from btlt_ppl.learning.rollout import make_localizer, run_localization
 from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count, resolve_sizes
 
-__all__ = ["LOCALIZED", "POLICIES", "SIZES", "SUITES", "TITLE", "describe", "plot", "run"]
+__all__ = ["LOCALIZED", "POLICIES", "SIZES", "SUITES", "TITLE", "describe", "median_ratio_interval", "plot", "run"]
 
 TITLE = "Active localization: information-directed policies"
 
@@ -62,6 +63,52 @@ SIZES = {
         "num_targets": 14, "num_seeds": 5,
     },
 }
+
+
+def median_ratio_interval(numerator, denominator, level: float = 0.95, num_boot: int = 2000, seed: int = 0):
+    r"""Percentile-bootstrap interval of the ratio of two medians.
+
+    .. math::
+
+        \rho = \frac{\operatorname{med}(x)}{\operatorname{med}(y)}, \qquad
+        [\rho^*_{(1 - c)/2},\ \rho^*_{(1 + c)/2}]
+
+    where :math:`\rho^*` are the ratios of ``num_boot`` resamples (with
+    replacement) of ``x`` and ``y``, drawn independently, and :math:`c` is
+    ``level``.
+
+    Parameters
+    ----------
+    numerator, denominator : array_like
+        The samples :math:`x` and :math:`y` (positive; 1-d, non-empty).
+    level : float
+        :math:`c \in (0, 1)`.
+    num_boot : int
+        Resamples, >= 1.
+    seed : int
+        Seeds the resampling (numpy).
+
+    Returns
+    -------
+    (float, float, float)
+        :math:`\rho` and the interval's ends.
+
+    Raises
+    ------
+    ValueError
+        On empty or non-positive samples, ``level`` outside (0, 1) or ``num_boot`` < 1.
+    """
+    x, y = np.asarray(numerator, float).ravel(), np.asarray(denominator, float).ravel()
+    for name, v in (("numerator", x), ("denominator", y)):
+        if v.size == 0 or not np.all(np.isfinite(v) & (v > 0)):
+            raise ValueError(f"{name} must be a non-empty sample of positive finite numbers")
+    check_in_open_interval("level", level, 0.0, 1.0)
+    num_boot = check_count("num_boot", num_boot)
+    rng = np.random.default_rng(seed)
+    bx = np.median(rng.choice(x, (num_boot, x.size)), axis=-1)
+    by = np.median(rng.choice(y, (num_boot, y.size)), axis=-1)
+    low, high = np.quantile(bx / by, [(1 - level) / 2, (1 + level) / 2])
+    return float(np.median(x) / np.median(y)), float(low), float(high)
 
 
 def _settle(ok, num_steps):
@@ -179,8 +226,13 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
             np.all(acc[..., at["info_planned"]] >= acc[..., at["task_switching"]] - 1e-12)
         ),
     }
-    ratio = median[..., at["info_planned"]] / median[..., at["task_switching"]]
-    data["planned_over_switching"] = (("suite", "slip", "reward_key"), ratio)
+    ratio = np.zeros(shape[:3] + (3,))
+    for index in np.ndindex(*shape[:3]):
+        ratio[index] = median_ratio_interval(loc[index + (at["info_planned"],)], loc[index + (at["task_switching"],)])
+    case = ("suite", "slip", "reward_key")
+    data["planned_over_switching"] = (case, ratio[..., 0])
+    data["planned_over_switching_low"] = (case, ratio[..., 1])
+    data["planned_over_switching_high"] = (case, ratio[..., 2])
     coords = {"suite": size["suites"], "slip": [float(s) for s in size["slips"]], "reward_key": size["reward_keys"],
               "policy": list(POLICIES), "run": np.arange(runs)}
     return make_result("active", data, checks, {"profile": profile, "seed": seed, **size}, coords=coords)
@@ -214,7 +266,9 @@ def describe(result: xr.Dataset) -> str:
             f"({float(one.final_correct.sel(policy=p).mean()):.0%} right)"
             for p in result.policy.values
         )
-        parts.append(f"{suite}, slip {slip:g}, {reward_key} keys: median localization step {rows}.")
+        ratio = (f"planned over task switching {float(one.planned_over_switching):.2f} (95% bootstrap "
+                 f"{float(one.planned_over_switching_low):.2f}-{float(one.planned_over_switching_high):.2f})")
+        parts.append(f"{suite}, slip {slip:g}, {reward_key} keys: median localization step {rows}; {ratio}.")
     return (
         f"<p>{s['num_targets']} targets x {s['num_seeds']} seeds of {s['num_steps']:,} steps per case, "
         f"{s['num_tasks']} tasks on a {s['width']}x{s['width']} grid. " + " ".join(parts) + "</p>"
