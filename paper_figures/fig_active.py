@@ -1,6 +1,7 @@
 """Localization-step distributions per policy, and a trajectory coloured by information gain (issue 17).
 
-Beyond the paper. Four-corner suite at slip 0.01, pair keys: random
+Beyond the paper. Four-corner suite at slip 0.01, transition keys (whose laws
+are exact under slip; pair keys mislead the gain there): random
 exploration, task switching, the information-directed policies of
 :mod:`btlt_ppl.learning.active` and the oracle localize every target; the
 example trajectory is the planned policy's first run, each step coloured by the
@@ -28,6 +29,7 @@ from .common import Claim, fmt, spread, verdict
 
 NAME = "fig_active"
 SLIP = 0.01
+REWARD_KEY = "transition"
 EXAMPLE = "info_planned"
 PROFILES = {
     "tiny": {"num_tasks": 4, "width": 4, "samples_per_pair": 1000, "num_targets": 2, "num_seeds": 2,
@@ -44,7 +46,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
     size = common.sizes(PROFILES, profile, overrides)
     library = four_corner_library(
         slip=SLIP, num_tasks=size["num_tasks"], samples_per_pair=size["samples_per_pair"], seed=seed,
-        width=size["width"], height=size["width"],
+        width=size["width"], height=size["width"], reward_key=REWARD_KEY,
     )
     targets = range(size["num_targets"])
     loc, correct = [], []
@@ -73,7 +75,7 @@ def compute(profile: str = "quick", seed: int = 0, out_dir=Path("figures"), prog
         "example_p_true": (("example_step",), example.btlt.values[:, int(example.run_target)]),
     }
     coords = {"policy": list(POLICIES), "run": np.arange(len(loc[0])), "example_step": np.arange(1, len(pair) + 1)}
-    settings = dict(profile=profile, seed=seed, slip=SLIP, reward_key="pair", **size)
+    settings = dict(profile=profile, seed=seed, slip=SLIP, reward_key=REWARD_KEY, **size)
     return common.finish(NAME, data, coords, settings, claims, out_dir)
 
 
@@ -109,7 +111,7 @@ def plot(nc_path, out_dir=None) -> Path:
     left.boxplot([ds.localization_step.sel(policy=p).values for p in ds.policy.values], whis=(0, 100))
     left.set_xticks(range(1, ds.sizes["policy"] + 1), list(ds.policy.values), rotation=30, ha="right")
     left.set(yscale="log", ylabel="localization step (P(true) ≥ 0.95 to the end)",
-             title=f"Four-corner suite, slip {SLIP:g}, {ds.sizes['run']} runs per policy")
+             title=f"Four-corner suite, slip {SLIP:g}, {REWARD_KEY} keys, {ds.sizes['run']} runs per policy")
     rng = np.random.default_rng(0)
     x = ds.example_x.values + rng.uniform(-0.25, 0.25, ds.sizes["example_step"])
     y = ds.example_y.values + rng.uniform(-0.25, 0.25, ds.sizes["example_step"])
