@@ -284,11 +284,6 @@ def diagnose(
         raise typer.Exit(EXIT_CHECK_FAILED)
 
 
-def _suite_rows(suites):
-    """``(name, module name, row)`` of every row of the suite registry."""
-    return [(entry.name, entry.module, entry) for entry in suites]
-
-
 @app.command(name="list")
 @handle_errors
 def list_suites() -> None:
@@ -299,8 +294,9 @@ def list_suites() -> None:
 
     lines = ["| suite | title | profiles | est. tiny | est. quick | est. paper |", "|---|---|---|---|---|---|"]
     total = dict.fromkeys(build.PROFILES, 0.0)
-    for name, module_name, row in _suite_rows(build.SUITES):
-        module = module_name if not isinstance(module_name, str) else importlib.import_module(module_name)
+    for row in build.SUITES:
+        name = row.name
+        module = row.module if not isinstance(row.module, str) else importlib.import_module(row.module)
         cells = []
         for profile in build.PROFILES:
             seconds = row.estimated_seconds(profile)

@@ -20,7 +20,11 @@ os.environ.setdefault(
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+from btlt_ppl.cli import CACHE_MIN_COMPILE_SECONDS  # noqa: E402
+
+# The CLI's threshold: every program is cached, so a warm re-run compiles nothing.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
 
 
 import numpy as np  # noqa: E402

@@ -28,7 +28,7 @@ from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
 from btlt_ppl.envs.keys import key_index
-from btlt_ppl.inference.checks import check_in_open_interval
+from btlt_ppl.inference.checks import check_in_open_interval, check_positive
 from btlt_ppl.learning.active import ACTIVE_POLICIES
 from btlt_ppl.learning.rollout import make_localizer, run_localization
 from btlt_ppl.validation.libraries import four_corner_library, single_goal_library
@@ -100,8 +100,9 @@ def median_ratio_interval(numerator, denominator, level: float = 0.95, num_boot:
     """
     x, y = np.asarray(numerator, float).ravel(), np.asarray(denominator, float).ravel()
     for name, v in (("numerator", x), ("denominator", y)):
-        if v.size == 0 or not np.all(np.isfinite(v) & (v > 0)):
-            raise ValueError(f"{name} must be a non-empty sample of positive finite numbers")
+        if v.size == 0:
+            raise ValueError(f"{name} must be a non-empty sample")
+        check_positive(name, v)
     check_in_open_interval("level", level, 0.0, 1.0)
     num_boot = check_count("num_boot", num_boot)
     rng = np.random.default_rng(seed)
