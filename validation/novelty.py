@@ -48,7 +48,7 @@ from btlt_ppl.envs.keys import REWARD_KEYS, key_index
 from btlt_ppl.inference import novel_task_prior, novelty_posterior, novelty_test
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, variance_mean
 from btlt_ppl.inference.priors import subjective_prior
-from btlt_ppl.learning.rollout import make_localizer
+from btlt_ppl.learning.rollout import make_localizer, replay_novelty
 from btlt_ppl.validation.kit import curve_steps, explore, target_params
 from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
@@ -91,22 +91,6 @@ SIZES = {
 _KEY_TAG = 13
 
 
-def _settings_stacks(localizer):
-    """``paper_z`` and ``bonferroni`` localizers, each with one setting per level stacked for ``vmap``.
-
-    The correction is a static choice of a localizer, so the two tests are two
-    localizers; within each only the level's field varies.
-    """
-    level = 1 - jnp.asarray(LEVELS)
-    z = localizer.replace(critical_value=norm.ppf(1 - level / 2))
-    bonferroni = localizer.replace(correction="bonferroni", pair_level=level / localizer.num_pairs)
-    axes = jax.tree.map(lambda _: None, localizer)
-    return (
-        (z, axes.replace(critical_value=0)),
-        (bonferroni, axes.replace(correction="bonferroni", pair_level=0)),
-    )
-
-
 @partial(jax.jit, static_argnames=("world", "num_steps"))
 def _trajectories(keys, params, localizer, world, num_steps):
     rec = explore(keys, params, localizer, world, num_steps)
@@ -115,75 +99,98 @@ def _trajectories(keys, params, localizer, world, num_steps):
 
 @jax.jit
 def _flags(localizer, keys, rewards):
-    """Flags ``[method, level, run, step]`` of the runs with reward keys ``keys`` and ``rewards`` ``[run, step]``."""
-    stacks = _settings_stacks(localizer)
-    num_levels = len(LEVELS)
+    """Flags ``[method, level, run, step]`` of the runs with reward keys ``keys`` and ``rewards`` ``[run, step]``.
+
+    The two tests' levels are settings of one :func:`~btlt_ppl.learning.rollout.replay_novelty`
+    per run: the correction is a static choice, so each test is a group, and
+    within a group only the level's field varies.
+    """
+    level = 1 - jnp.asarray(LEVELS)
+    settings = (
+        {"critical_value": norm.ppf(1 - level / 2)},
+        {"correction": "bonferroni", "pair_level": level / localizer.num_pairs},
+    )
 
     def one_run(run_keys, run_rewards):
-        def body(states, xs):
-            new_states, flags = [], []
-            for (settings, axes), state in zip(stacks, states):
-                state = jax.vmap(lambda loc, st: loc.update(st, *xs), in_axes=(axes, 0))(settings, state)
-                flags.append(jax.vmap(lambda loc, st: loc.is_novel(st), in_axes=(axes, 0))(settings, state))
-                new_states.append(state)
-            prob_novel = localizer.prob_novel(jax.tree.map(lambda x: x[0], new_states[0]))
-            return new_states, (jnp.concatenate(flags), prob_novel)
-
-        init = jax.tree.map(lambda x: jnp.broadcast_to(x, (num_levels, *x.shape)), localizer.init())
-        _, (tests, prob_novel) = jax.lax.scan(body, [init, init], (run_keys, run_rewards))
-        bayes = prob_novel[:, None] > jnp.asarray(LEVELS)
-        return jnp.concatenate([tests, bayes], axis=1).T  # [method * level, step]
+        out = replay_novelty(localizer, run_keys, run_rewards, settings)
+        bayes = out.prob_novel[None, :] > jnp.asarray(LEVELS)[:, None]
+        return jnp.concatenate([*out.flags, bayes])  # [method * level, step]
 
     flags = jax.vmap(one_run)(keys, rewards)
-    return flags.reshape(flags.shape[0], len(DETECTORS), num_levels, -1).transpose(1, 2, 0, 3)
+    return flags.reshape(flags.shape[0], len(DETECTORS), len(LEVELS), -1).transpose(1, 2, 0, 3)
 
 
-def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dict:
-    """Rejection rates of the tests of a null target against its own library task 0.
+def _numpy_rng(key) -> np.random.Generator:
+    """A NumPy generator seeded by a JAX key's data (reproducible from the suite's seed)."""
+    return np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
 
-    Null targets have ``count`` normal rewards per pair from task 0's reward law;
-    the tests compare their sample means with task 0's means.
-    """
-    task = NormalGamma(*(x[0] for x in library))
-    shape = task.theta.shape
-    sd = jnp.sqrt(variance_mean(task))
-    key_mean, key_m2 = jax.random.split(key)
-    mean = task.theta + sd / np.sqrt(count) * jax.random.normal(key_mean, (num_reps, *shape))
-    m2 = sd**2 * jax.random.chisquare(key_m2, count - 1, (num_reps, *shape))
-    counts = jnp.full(shape, float(count))
+
+@partial(jax.jit, static_argnames="correction")
+def _rejection_rate(task: NormalGamma, mean, m2, count, correction):
+    counts = jnp.full(task.theta.shape, count, mean.dtype)
     # A vanishing target prior: the target's variance estimate is its own
     # (m2/(n - 2)) and the corrected tests' t has n degrees of freedom, close
     # to the classical t of n - 1.
-    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=shape)
+    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=task.theta.shape)
 
-    def reject(mean, m2, correction):
+    def reject(mean, m2):
         stats = RewardStats(counts, mean, m2)
         return novelty_test(task, stats, NOMINAL, 7, correction, target_prior=prior).is_novel
 
+    return jnp.mean(jax.vmap(reject)(mean, m2))
+
+
+def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dict:
+    r"""Rejection rates of the tests of a null target against its own library task 0.
+
+    Null targets have ``count`` normal rewards per pair from task 0's reward
+    law, summarised exactly: the sample mean is normal and the sum of squared
+    deviations is :math:`\sigma^2 \chi^2_{n-1}`, independent of it. The draws
+    are NumPy's (seeded by ``key``), whose chi-square sampler is about 20
+    times faster here than ``jax.random.chisquare``; the tests compare the
+    sample means with task 0's means.
+    """
+    task = NormalGamma(*(x[0] for x in library))
+    shape = task.theta.shape
+    dtype = task.theta.dtype
+    sd = np.sqrt(np.asarray(variance_mean(task)))
+    rng = _numpy_rng(key)
+    mean = np.asarray(task.theta) + sd / np.sqrt(count) * rng.standard_normal((num_reps, *shape))
+    m2 = sd**2 * rng.chisquare(count - 1, (num_reps, *shape))
+    mean, m2 = jnp.asarray(mean, dtype), jnp.asarray(m2, dtype)
     return {
-        c: float(jnp.mean(jax.vmap(lambda a, b: reject(a, b, c))(mean, m2)))
-        for c in ("none", "bonferroni", "holm")
+        c: float(_rejection_rate(task, mean, m2, float(count), c)) for c in ("none", "bonferroni", "holm")
     }
 
 
 def _calibration(library: NormalGamma, key, num_reps: int, count):
-    """``(P(novel), is novel)`` for targets drawn from the novelty posterior's own model."""
+    """``(P(novel), is novel)`` for targets drawn from the novelty posterior's own model.
+
+    Only the pairs with a count enter the posterior (``min_samples`` 1), so
+    the targets are drawn, and scored, on those pairs alone.
+    """
     num_tasks = library.theta.shape[0]
+    seen = np.flatnonzero(np.asarray(count).ravel() > 0)
+    library = NormalGamma(*(jnp.broadcast_to(x, library.theta.shape).reshape(num_tasks, -1)[:, seen] for x in library))
+    count = jnp.asarray(count).ravel()[seen]
     novel_prior = novel_task_prior(library)
     key_task, key_t = jax.random.split(key)
     truth = jax.random.randint(key_task, (num_reps,), 0, num_tasks + 1)
-    stacked = NormalGamma(*(jnp.concatenate([jnp.broadcast_to(x, library.theta.shape), y[None]])
-                            for x, y in zip(library, novel_prior)))
+    stacked = NormalGamma(*(jnp.concatenate([x, y[None]]) for x, y in zip(library, novel_prior)))
     chosen = NormalGamma(*(x[truth] for x in stacked))
-    is_novel = (truth == num_tasks).reshape(-1, *([1] * count.ndim))
-    n = jnp.maximum(count, 1)
-    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / n)
+    is_novel = (truth == num_tasks)[:, None]
+    scale2 = chosen.beta / chosen.alpha * (jnp.where(is_novel, 1 / chosen.tau, 0.0) + 1 / count)
     mean = chosen.theta + jnp.sqrt(scale2) * jax.random.t(key_t, 2 * chosen.alpha, chosen.theta.shape)
+    p_novel = _prob_novel(library, novel_prior, count, mean)
+    return np.asarray(p_novel), np.asarray(truth == num_tasks)
 
-    def prob_novel(m):
+
+@jax.jit
+def _prob_novel(library, novel_prior, count, means):
+    def one(m):
         return novelty_posterior(library, novel_prior, RewardStats(count, m, jnp.zeros_like(m)))[-1]
 
-    return np.asarray(jax.lax.map(prob_novel, mean, batch_size=256)), np.asarray(truth == num_tasks)
+    return jax.vmap(one)(means)
 
 
 def _reliability(p, hit):

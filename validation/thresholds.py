@@ -35,9 +35,10 @@ test compares per-transition means.
 
 Random exploration does not depend on the localizer, so each trajectory is
 recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
-replayed (:func:`~btlt_ppl.learning.rollout.replay`) through a localizer whose
-``critical_value`` and ``novelty_min_samples`` are vmapped over the 30
-settings, under each keying (libraries learned from the same draws, keys from
+replayed (:func:`~btlt_ppl.learning.rollout.replay_novelty`: one localizer
+update per step, with the novelty count of each of the 30 settings of
+``critical_value`` and ``novelty_min_samples`` per statistic beside it; the
+flags equal those of a replay per setting bit for bit), under each keying (libraries learned from the same draws, keys from
 the recorded pairs and outcomes), with the full library and with the one that
 leaves out the runs' target (every leave-one-out library has 13 tasks, so one compiled function
 serves them all). The novelty flags are reduced to the figures of merit inside
@@ -72,7 +73,7 @@ from matplotlib.patches import Rectangle
 
 from btlt_ppl.envs.keys import REWARD_KEYS, key_index
 from btlt_ppl.learning.library import TaskLibrary
-from btlt_ppl.learning.rollout import make_localizer, replay
+from btlt_ppl.learning.rollout import make_localizer, replay_novelty
 from btlt_ppl.validation.kit import check_budgets, curve_steps, explore, settle_step, target_params
 from btlt_ppl.validation.libraries import four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
@@ -149,13 +150,9 @@ def _z_flags(localizer, pairs, rewards, statistic):
         norm.ppf((1 + jnp.asarray(CONFIDENCES)) / 2), jnp.asarray(MIN_SAMPLES), indexing="ij"
     )
 
-    def one_setting(critical_value, novelty_min_samples):
-        setting = localizer.replace(
-            critical_value=critical_value, novelty_min_samples=novelty_min_samples, statistic=statistic
-        )
-        return jax.vmap(lambda p, r: replay(setting, p, r).novel)(pairs, rewards)
-
-    flags = jax.vmap(one_setting)(cv.ravel(), nm.ravel())
+    settings = ({"critical_value": cv.ravel(), "novelty_min_samples": nm.ravel()},)
+    base = localizer.replace(statistic=statistic)
+    flags = jax.vmap(lambda p, r: replay_novelty(base, p, r, settings).flags[0], out_axes=1)(pairs, rewards)
     return flags.reshape(len(CONFIDENCES), len(MIN_SAMPLES), *flags.shape[1:])
 
 

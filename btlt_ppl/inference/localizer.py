@@ -383,15 +383,36 @@ class Localizer:
         stats_b = RewardStats(*(x[..., None] for x in stats))
         target = posterior(NormalGamma(*(x[..., None] for x in prior)), stats_b)
         scored = stats_b.mean if self.statistic == "sample_mean" else target.theta
-        contrast = null_contrast(tables, stats_b, target, self.statistic)
-        tested = stats_b.count >= self.novelty_min_samples
         return _PairTerms(
             btlt=btlt_term(tables, scored, stats_b.count, self.min_samples),
             trivial=trivial_term(tables, stats_b, self.min_samples),
             sq_dist=sq_dist_term(tables, target.theta, stats_b.count, self.min_samples),
-            exceed=(tested & self._rejected(contrast)).astype(jnp.int32),
+            exceed=self._exceed(tables, stats_b, target),
             novel=novel_term(novel, scored[..., 0], stats.count, self.min_samples),
         )
+
+    def _exceed(self, tables: LibraryTables, stats_b: RewardStats, target: NormalGamma):
+        contrast = null_contrast(tables, stats_b, target, self.statistic)
+        tested = stats_b.count >= self.novelty_min_samples
+        return (tested & self._rejected(contrast)).astype(jnp.int32)
+
+    def rejections(self, pair, stats: RewardStats):
+        r"""``[n_tasks]`` int32: 1 where the running novelty test rejects key ``pair``'s statistics ``stats`` against task :math:`i`.
+
+        The term of ``pair`` in :attr:`LocalizerState.num_exceed`: the key is
+        tested (:math:`n_k \ge` ``novelty_min_samples``) and its contrast
+        with task :math:`i` is rejected at this localizer's level. ``stats``
+        are one key's scalar :class:`RewardStats`. It depends only on the
+        novelty-test fields (``critical_value``, ``novelty_min_samples``,
+        ``pair_level``, ``correction``) beside the key's statistics, so a
+        ``vmap`` over settings made with :meth:`replace` shares the contrast
+        (see :func:`~btlt_ppl.learning.rollout.replay_novelty`). Unchecked
+        (jittable).
+        """
+        row = LibraryTables(*(x[pair] for x in self.tables))
+        prior = NormalGamma(*(x[pair, None] for x in self.target_prior))
+        stats_b = RewardStats(*(jnp.asarray(x)[..., None] for x in stats))
+        return self._exceed(row, stats_b, posterior(prior, stats_b))
 
     def init(self) -> LocalizerState:
         """The state before any reward: empty statistics, all sums 0."""

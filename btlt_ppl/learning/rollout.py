@@ -33,7 +33,8 @@ from btlt_ppl.envs.suites import TaskSuite
 from btlt_ppl.inference import Localizer, LocalizerState
 from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_positive
 from btlt_ppl.inference.localizer import METHODS
-from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
+from btlt_ppl.inference.novelty import check_correction
 from btlt_ppl.inference.priors import across_library_prior
 from btlt_ppl.learning.active import (
     ACTIVE_POLICIES,
@@ -53,7 +54,10 @@ __all__ = [
     "StepRecord",
     "localization_scan",
     "make_localizer",
+    "NOVELTY_FIELDS",
+    "NoveltyReplay",
     "replay",
+    "replay_novelty",
     "replay_state",
     "run_localization",
 ]
@@ -347,6 +351,117 @@ def replay_state(localizer: Localizer, pairs, rewards) -> LocalizerState:
         return localizer.update(state, *xs), None
 
     return jax.lax.scan(body, localizer.init(), (pairs, rewards))[0]
+
+
+#: The :class:`Localizer` fields that set its running novelty test, which
+#: :func:`replay_novelty` varies (with the static ``correction``).
+NOVELTY_FIELDS = ("critical_value", "novelty_min_samples", "pair_level")
+
+
+class NoveltyReplay(NamedTuple):
+    """What :func:`replay_novelty` returns.
+
+    Parameters
+    ----------
+    flags : tuple of bool arrays
+        One ``[settings, steps]`` array per group of settings, in their order.
+    prob_novel : array
+        ``[steps]`` :meth:`Localizer.prob_novel` after each step (it does not
+        depend on the novelty test).
+    num_exceed : tuple of int arrays
+        One ``[settings, n_tasks]`` array per group: each setting's
+        :attr:`LocalizerState.num_exceed` after the last step.
+    """
+
+    flags: tuple
+    prob_novel: jnp.ndarray
+    num_exceed: tuple
+
+
+def replay_novelty(localizer: Localizer, keys, rewards, settings) -> NoveltyReplay:
+    r"""The running novelty flags of many test settings over one replay, at the cost of about one update per step.
+
+    ``flags[g][k, t]`` equals ``replay(localizer.replace(**settings[g]_k), keys,
+    rewards).novel[t]`` bit for bit: BTLT's most probable task :math:`g_t` does
+    not depend on the novelty test, so one :meth:`Localizer.update` per step
+    serves every setting, and each setting keeps its own integer count
+    :math:`e_k \leftarrow e_k + r_k(\mathrm{new}) - r_k(\mathrm{old})` of the
+    updated key's :meth:`Localizer.rejections`, flagging :math:`e_k[g_t] > 0`.
+    The key's contrast is computed once per step for all settings of a group.
+
+    Parameters
+    ----------
+    localizer : Localizer
+    keys : int array
+        ``[steps]`` flat keys, as for :func:`replay`.
+    rewards : float array
+        ``[steps]`` rewards.
+    settings : sequence of mappings
+        Groups of settings. Each maps names of :data:`NOVELTY_FIELDS` to
+        arrays that broadcast to one ``[K]`` axis (setting :math:`k` takes
+        entry :math:`k` of each), and may name a ``"correction"`` (static; the
+        localizer's own by default).
+
+    Raises
+    ------
+    TypeError
+        When ``localizer`` is not a :class:`Localizer`.
+    ValueError
+        On a concrete key or reward that :func:`replay` refuses, a group that
+        names a field outside :data:`NOVELTY_FIELDS` and ``"correction"`` or
+        none of them, fields that do not broadcast to one axis, or an unknown
+        ``correction``.
+    """
+    if not isinstance(localizer, Localizer):
+        raise TypeError(f"localizer must be a Localizer; got {type(localizer).__name__}")
+    localizer.check_inputs(keys, rewards)
+    fields, corrections = [], []
+    for i, group in enumerate(settings):
+        group = dict(group)
+        correction = group.pop("correction", localizer.correction)
+        check_correction(correction)
+        unknown = sorted(set(group) - set(NOVELTY_FIELDS))
+        if unknown or not group:
+            raise ValueError(
+                f"settings[{i}] must vary some of {NOVELTY_FIELDS} (and may name 'correction'); got {sorted(group)}"
+            )
+        try:
+            arrays = jnp.broadcast_arrays(*(jnp.asarray(v) for v in group.values()))
+        except ValueError as err:
+            raise ValueError(f"settings[{i}]'s fields must broadcast to one shape: {err}") from None
+        if arrays[0].ndim != 1:
+            raise ValueError(f"settings[{i}]'s fields must broadcast to one [K] axis; got shape {arrays[0].shape}")
+        fields.append(dict(zip(group, arrays)))
+        corrections.append(correction)
+    return _replay_novelty(localizer, keys, rewards, fields, tuple(corrections))
+
+
+@partial(jax.jit, static_argnames="corrections")
+def _replay_novelty(localizer: Localizer, keys, rewards, fields, corrections) -> NoveltyReplay:
+
+    def deltas(key, old, new):
+        out = []
+        for correction, group in zip(corrections, fields):
+            def one(values, correction=correction):
+                setting = localizer.replace(correction=correction, **values)
+                return setting.rejections(key, new) - setting.rejections(key, old)
+
+            out.append(jax.vmap(one)(group))
+        return out
+
+    def body(carry, xs):
+        state, counts = carry
+        key, reward = xs
+        old = RewardStats(*(x[key] for x in state.stats))
+        state = localizer.update(state, key, reward)
+        new = RewardStats(*(x[key] for x in state.stats))
+        counts = [c + d for c, d in zip(counts, deltas(key, old, new))]
+        best = localizer.best_task(state)
+        return (state, counts), (tuple(c[:, best] > 0 for c in counts), localizer.prob_novel(state))
+
+    counts = [jnp.zeros((len(next(iter(g.values()))), localizer.num_tasks), jnp.int32) for g in fields]
+    (_, counts), (flags, prob_novel) = jax.lax.scan(body, (localizer.init(), counts), (keys, rewards))
+    return NoveltyReplay(tuple(f.T for f in flags), prob_novel, tuple(counts))
 
 
 def _target_params(library: TaskLibrary, world: GridWorld, target):

@@ -7,7 +7,7 @@ from scipy import special, stats
 
 from btlt_ppl.envs.suites import four_corner_suite
 from btlt_ppl.learning.library import build_library
-from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
+from btlt_ppl.learning.rollout import make_localizer, replay, replay_novelty, replay_state, run_localization
 
 
 @pytest.fixture(scope="module")
@@ -122,3 +122,63 @@ def test_target_of_another_slip_is_refused(library):
         run_localization(library, None, library.task(0)._replace(slip=0.3), 10, 1, key=jax.random.key(0))
     with pytest.raises(TypeError, match="target"):
         run_localization(library, None, "task_0", 10, 1, key=jax.random.key(0))
+
+
+def test_replay_novelty_equals_a_replay_per_setting_bit_for_bit(library):
+    # The shortcut (one update per step, a novelty count per setting) against
+    # its definition: one full replay of ``localizer.replace(**setting)`` each.
+    # An in-library target: under loose settings keys are rejected and then
+    # accepted again as their means settle, so the counts must go down too.
+    ds = run_localization(library, None, 2, 2000, 2, key=jax.random.key(4))
+    localizer = make_localizer(library)
+    critical = np.array([0.5, 1.0, 2.0, 3.0])
+    min_samples = np.array([1, 3, 7, 1])
+    levels = np.array([0.2, 0.01, 1e-4]) / localizer.num_pairs
+    settings = (
+        {"critical_value": critical, "novelty_min_samples": min_samples},
+        {"correction": "bonferroni", "pair_level": levels},
+    )
+    seen = set()
+    for seed in range(2):
+        pairs, rewards = ds.pair.values[seed], ds.reward.values[seed]
+        out = replay_novelty(localizer, pairs, rewards, settings)
+        assert out.flags[0].shape == (4, 2000) and out.flags[1].shape == (3, 2000)
+        for t in (99, 1999):
+            state = replay_state(localizer, pairs[: t + 1], rewards[: t + 1])
+            np.testing.assert_array_equal(out.prob_novel[t], localizer.prob_novel(state))
+        for k, (cv, nm) in enumerate(zip(critical, min_samples)):
+            setting = localizer.replace(critical_value=cv, novelty_min_samples=nm)
+            one = replay(setting, pairs, rewards).novel
+            np.testing.assert_array_equal(out.flags[0][k], one)
+            np.testing.assert_array_equal(out.num_exceed[0][k], replay_state(setting, pairs, rewards).num_exceed)
+            seen.update(f"{a}->{b}" for a, b in zip(one[:-1], one[1:]))
+        for k, level in enumerate(levels):
+            setting = localizer.replace(correction="bonferroni", pair_level=level)
+            np.testing.assert_array_equal(out.flags[1][k], replay(setting, pairs, rewards).novel)
+            np.testing.assert_array_equal(out.num_exceed[1][k], replay_state(setting, pairs, rewards).num_exceed)
+    assert "True->False" in seen and "False->True" in seen  # flags that rise and fall
+    # ... and counts that fall: a key rejected and then accepted again.
+    loose = localizer.replace(critical_value=0.5)
+
+    def step(state, xs):
+        state = loose.update(state, *xs)
+        return state, state.num_exceed
+
+    _, counts = jax.lax.scan(step, loose.init(), (ds.pair.values[0], ds.reward.values[0]))
+    assert np.any(np.diff(np.asarray(counts), axis=0) < 0)
+
+
+@pytest.mark.parametrize(
+    "settings, match",
+    [
+        (({"confidence": [0.9]},), "settings\\[0\\] must vary"),
+        (({},), "settings\\[0\\] must vary"),
+        (({"critical_value": [1.0, 2.0], "pair_level": [0.1, 0.2, 0.3]},), "broadcast"),
+        (({"critical_value": 2.0},), "one \\[K\\] axis"),
+        (({"critical_value": [2.0], "correction": "sidak"},), "correction"),
+    ],
+)
+def test_replay_novelty_refuses_bad_settings(library, settings, match):
+    localizer = make_localizer(library)
+    with pytest.raises(ValueError, match=match):
+        replay_novelty(localizer, np.array([0, 1]), np.array([0.0, 1.0]), settings)
