@@ -97,7 +97,6 @@ import jax.numpy as jnp
 import matplotlib
 import numpy as np
 import xarray as xr
-from arviz_stats.ecdf_utils import ecdf_pit
 from tqdm import tqdm
 
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
@@ -595,18 +594,16 @@ def plot(result: xr.DataTree) -> dict:
     ``plot_ecdf_pit`` marks the points that drive its ``pot_c`` p-value (the
     suite's gate). Its band-drawing ``"envelope"`` method fails in the
     installed arviz-plots (it passes a DataArray to ``np.linspace``), so the
-    same band, :func:`arviz_stats.ecdf_utils.ecdf_pit` (Säilynoja et al. 2022,
+    same band, :func:`~btlt_ppl.validation.sbc_diagnostics.uniform_band` (Säilynoja et al. 2022,
     valid for the independent PIT values of SBC), is drawn onto each panel.
     """
     matplotlib.use("Agg")
-    figures, bands = {}, {}
+    figures = {}
     for case in CASES:
         num = result[case]["pit"].sizes["replication"]
         pc = azp.plot_ecdf_pit(result[case], group="pit", sample_dims=["replication"], backend="matplotlib")
-        # The band depends only on the number of replications; cases share it.
-        if num not in bands:
-            bands[num] = ecdf_pit(np.linspace(0, 1, num), BAND_PROB, n_simulations=BAND_SIMULATIONS)
-        x, _, lower, upper = bands[num]
+        # The band depends only on the number of replications: cases and views share it.
+        x, lower, upper = views.uniform_band(num, BAND_PROB, BAND_SIMULATIONS)
         for ax in pc.viz["figure"].item().axes:
             ax.fill_between(x, lower - x, upper - x, step="post", color="grey", alpha=0.25, linewidth=0)
         fig = pc.viz["figure"].item()

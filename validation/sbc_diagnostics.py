@@ -59,6 +59,7 @@ __all__ = [
     "draw_z_contraction",
     "ecdf_difference",
     "rank_histogram",
+    "uniform_band",
 ]
 
 #: Seed of the band simulations: the same saved ranks always give the same figure.
@@ -130,8 +131,14 @@ def rank_histogram(ranks, num_draws: int, num_bins: int, prob: float = 0.99) -> 
 
 
 @lru_cache(maxsize=64)
-def _uniform_band(num_values: int, prob: float, num_simulations: int):
-    """Grid and simultaneous ECDF band of ``num_values`` uniforms; it depends on nothing else, so it is cached."""
+def uniform_band(num_values: int, prob: float, num_simulations: int):
+    """Grid and simultaneous ``prob`` ECDF band ``(x, lower, upper)`` of ``num_values`` uniforms.
+
+    :func:`arviz_stats.ecdf_utils.ecdf_pit`'s simulation (``num_simulations``
+    draws seeded with :data:`BAND_SEED`, about 2 s at 2,000 values). It
+    depends on nothing else, so it is cached: the PIT-ECDF panels and the
+    ECDF and coverage differences of one report share one simulation per size.
+    """
     x, _, lower, upper = ecdf_pit(
         np.linspace(0, 1, num_values), prob, n_simulations=num_simulations, rng=np.random.default_rng(BAND_SEED)
     )
@@ -144,7 +151,7 @@ def _band(values, prob: float, num_simulations: int) -> Band:
     values = np.asarray(values, dtype=float)
     if values.ndim != 1 or values.size < 2 or np.any((values < 0) | (values > 1)):
         raise ValueError("values must be a 1-D array of at least 2 numbers in [0, 1]")
-    x, lower, upper = _uniform_band(values.size, prob, num_simulations)
+    x, lower, upper = uniform_band(values.size, prob, num_simulations)
     ecdf = np.searchsorted(np.sort(values), x, side="right") / values.size
     return Band(x, ecdf - x, lower - x, upper - x)
 
