@@ -131,7 +131,7 @@ def _rejection_rate(task: NormalGamma, mean, m2, count, correction):
     # A vanishing target prior: the target's variance estimate is its own
     # (m2/(n - 2)) and the corrected tests' t has n degrees of freedom, close
     # to the classical t of n - 1.
-    prior = subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=task.theta.shape)
+    prior = NormalGamma(*(x.astype(mean.dtype) for x in subjective_prior(0.0, 1e-6, 1e-3, 1e-6, shape=task.theta.shape)))
 
     def reject(mean, m2):
         stats = RewardStats(counts, mean, m2)
@@ -148,11 +148,16 @@ def _type_one_error(library: NormalGamma, key, num_reps: int, count: int) -> dic
     deviations is :math:`\sigma^2 \chi^2_{n-1}`, independent of it. The draws
     are NumPy's (seeded by ``key``), whose chi-square sampler is about 20
     times faster here than ``jax.random.chisquare``; the tests compare the
-    sample means with task 0's means.
+    sample means with task 0's means. They run in float32 whatever the
+    library's precision: the rates are means of decisions, a float32
+    :math:`p_t` near the Bonferroni level :math:`0.05/P` is exact to about
+    1e-6 relative (so only a pair within that of the level could decide
+    differently), and ``jax.scipy.special.betainc`` takes about 3 times longer
+    in float64 (9 s against 3 s for the 4000 x 3200 p-values of the quick profile).
     """
-    task = NormalGamma(*(x[0] for x in library))
+    task = NormalGamma(*(jnp.asarray(x[0], jnp.float32) for x in library))
     shape = task.theta.shape
-    dtype = task.theta.dtype
+    dtype = jnp.float32
     sd = np.sqrt(np.asarray(variance_mean(task)))
     rng = _numpy_rng(key)
     mean = np.asarray(task.theta) + sd / np.sqrt(count) * rng.standard_normal((num_reps, *shape))
