@@ -89,16 +89,16 @@ class SuiteEntry:
 #: The report's suites, in report order. ``quick_seconds``: the warm quick
 #: report on an idle 2-core machine that the README's Quick start gives.
 SUITES = (
-    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.8),
-    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=11.0),
-    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.3),
-    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=15.7),
-    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.8),
-    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=4.1),
-    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=66.1),
-    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=10.1),
+    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5),
+    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6),
+    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.7),
+    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.2),
+    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.6),
+    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=3.9),
+    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=19.2),
+    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=9.7),
     SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=28.5),
-    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=21.6),
+    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=22.6),
 )
 
 
