@@ -36,6 +36,7 @@ import platform
 import shutil
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -130,7 +131,7 @@ def _check_destination(out: Path, force: bool) -> None:
 REPORT_PACKAGES = ("btlt-ppl", "jax", "numpyro", "arviz", "xarray", "numpy", "scipy", "gymnasium")
 
 
-def _run_suite(
+def _compute_suite(
     row: SuiteEntry,
     profile: str,
     seed: int,
@@ -138,21 +139,29 @@ def _run_suite(
     progress: bool,
     runner=None,
     reward_key: str = "pair",
-) -> SuiteOutcome:
+) -> tuple[Path, dict[str, bool], float]:
+    """Run one suite and save its result: ``(path of <suite>.nc, its checks, run wall seconds)``."""
+    from btlt_ppl.validation.results import save_result
+
+    module = load(row)
+    start = time.perf_counter()
+    options = row.options(reward_key=reward_key, runner=runner)
+    result = module.run(profile, seed=seed, progress=progress, **options)
+    wall = time.perf_counter() - start
+    return save_result(result, build / f"{row.name}.nc"), _checks(result), wall
+
+
+def _finish_suite(row: SuiteEntry, build: Path, path: Path, checks: dict[str, bool], wall: float) -> SuiteOutcome:
+    """Figures, paragraph and table of one saved suite result, drawn from the file alone."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from btlt_ppl.validation.results import format_result, load_result, save_result
+    from btlt_ppl.validation.results import format_result, load_result
 
     module = load(row)
     name = row.name
-    start = time.perf_counter()
-    options = row.options(reward_key=reward_key, runner=runner)
-    result = module.run(profile, seed=seed, progress=progress, **options)
-    wall = time.perf_counter() - start
-    path = save_result(result, build / f"{name}.nc")
     saved = load_result(path)
     figures = []
     for fig_name, fig in module.plot(saved).items():
@@ -165,7 +174,7 @@ def _run_suite(
     return SuiteOutcome(
         name=name,
         title=module.TITLE,
-        checks=_checks(result),
+        checks=checks,
         wall_seconds=wall,
         figures=figures,
         description=module.describe(saved),
@@ -310,17 +319,27 @@ def build_report(
             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} est. s [{elapsed}<{remaining}]",
         ) as overall:
             runner = SweepRunner(client=client, store=store, resume=resume, progress=progress, force=force)
-            for i, name in enumerate(names):
-                overall.set_description(f"btlt report [{i + 1}/{len(names)}] {name}")
-                outcomes.append(
-                    _run_suite(entry(name, SUITES), profile, int(seed), build, progress, runner, reward_key)
-                )
-                overall.update(round(estimate[name]))
-                if progress:
-                    o = outcomes[-1]
-                    overall.write(
-                        f"[btlt report] {name}: {'pass' if o.passed else 'FAIL'} in {o.wall_seconds:.1f} s"
-                    )
+            # A suite's figures, paragraph and table are drawn from its saved file on
+            # one worker thread while the next suite computes: XLA waits release the
+            # GIL, and a warm quick report otherwise leaves a core idle for the ~40 s
+            # of figures and files. The results do not depend on it (files only).
+            finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="btlt-report-figures")
+            try:
+                finishing = []
+                for i, name in enumerate(names):
+                    overall.set_description(f"btlt report [{i + 1}/{len(names)}] {name}")
+                    row = entry(name, SUITES)
+                    path, checks, wall = _compute_suite(row, profile, int(seed), build, progress, runner, reward_key)
+                    finishing.append(finisher.submit(_finish_suite, row, build, path, checks, wall))
+                    overall.update(round(estimate[name]))
+                    if progress:
+                        passed = all(checks.values())
+                        overall.write(f"[btlt report] {name}: {'pass' if passed else 'FAIL'} in {wall:.1f} s")
+                outcomes = [f.result() for f in finishing]
+            finally:
+                # On an error or Ctrl-C, drop the suites not yet drawn and wait for the
+                # one being drawn, so nothing writes into the folder while it is removed.
+                finisher.shutdown(wait=True, cancel_futures=True)
         _write_results_tree(build, [o.name for o in outcomes])
         total = time.perf_counter() - start
         versions = {"python": platform.python_version(), **result_versions(REPORT_PACKAGES)}

@@ -278,11 +278,23 @@ def test_plan_mismatch_on_resume_exits_2_and_an_internal_error_exits_3(tmp_path,
 
     fake_report_suite()
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr("btlt_ppl.report.build._run_suite", lambda *a, **k: (_ for _ in ()).throw(Error("plan differs")))
+    monkeypatch.setattr("btlt_ppl.report.build._compute_suite", lambda *a, **k: (_ for _ in ()).throw(Error("plan differs")))
     assert runner.invoke(cli.app, ["report", "--profile", "tiny", "--resume"]).exit_code == 2
-    monkeypatch.setattr("btlt_ppl.report.build._run_suite", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr("btlt_ppl.report.build._compute_suite", lambda *a, **k: 1 / 0)
     crashed = runner.invoke(cli.app, ["report", "--profile", "tiny"])
     assert crashed.exit_code == 3 and "internal error" in crashed.output
+
+
+def test_an_error_while_drawing_a_suite_exits_3_and_leaves_no_report(tmp_path, fake_report_suite, monkeypatch):
+    # Figures are drawn on a worker thread while the next suite computes: an
+    # error there must still reach the CLI, and the folder must not be left half-built.
+    fake_report_suite()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("btlt_ppl.report.build._finish_suite", lambda *a, **k: 1 / 0)
+    crashed = runner.invoke(cli.app, ["report", "--profile", "tiny", "--out", "rep"])
+    assert crashed.exit_code == 3 and "internal error" in crashed.output
+    assert not (tmp_path / "rep").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".rep.building")]
 
 
 def test_exit_codes_are_documented_in_help():
