@@ -219,6 +219,9 @@ def report(
         "transition (s, a, s'); the slip and threshold suites show both side by side.",
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars; print only the summary table."),
+    lanes: int | None = typer.Option(
+        None, metavar="N", help="Suites computed at once, one thread each (default 2, at most the cores; 1 with Dask)."
+    ),
 ) -> None:
     """Run every validation suite and write OUT/index.html, summary.json and the netCDF results.
 
@@ -232,7 +235,7 @@ def report(
     .btlt_report marker) or an empty one. Sweep
     chunks are kept in .OUT.chunks beside it until the report is complete, so
     --resume recomputes only what an interrupted run had not finished; the
-    numbers do not depend on --scheduler, --dask-local or --resume.
+    numbers do not depend on --scheduler, --dask-local, --resume or --lanes.
     """
     from btlt_ppl.report import build_report, summary_table
 
@@ -248,6 +251,7 @@ def report(
             resume=resume,
             reward_key=reward_key,
             progress=not quiet,
+            lanes=lanes,
         )
     except KeyboardInterrupt:
         typer.echo("interrupted: no report written (finished sweep chunks are kept for --resume)", err=True)

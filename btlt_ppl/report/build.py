@@ -36,7 +36,7 @@ import platform
 import shutil
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,6 +53,7 @@ __all__ = [
     "RESULTS_FILE",
     "SUITES",
     "ReportError",
+    "COMPUTE_LANES",
     "SuiteOutcome",
     "build_report",
     "summary_table",
@@ -184,6 +185,50 @@ def _finish_suite(row: SuiteEntry, build: Path, path: Path, checks: dict[str, bo
     )
 
 
+#: Suites computed at once by default (threads). A warm quick report keeps
+#: about 1.3 of 2 cores busy with one suite at a time, since most of a suite's
+#: time is sequential scans; two at a time took 125 s against 168 s here.
+COMPUTE_LANES = 2
+
+
+def _check_lanes(lanes) -> int:
+    if lanes is None:
+        return max(1, min(COMPUTE_LANES, os.cpu_count() or 1))
+    if isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1:
+        raise ReportError(f"lanes must be an integer >= 1; got {lanes!r}")
+    return lanes
+
+
+def _run_suites(rows, lanes, overall, estimate, progress, compute, build) -> list[SuiteOutcome]:
+    """Compute ``rows`` on ``lanes`` threads in their order, drawing each on one more thread as it finishes.
+
+    A suite's figures, paragraph and table are drawn from its saved file on
+    one worker thread while suites compute: XLA waits release the GIL, and a
+    warm quick report otherwise leaves a core idle for the ~40 s of figures
+    and files. The results do not depend on either (each suite's numbers come
+    from its own keys; figures only from files). On an error or Ctrl-C the
+    suites not yet started are dropped and the running ones are waited for,
+    so nothing writes into the folder while it is removed.
+    """
+    computing = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix="btlt-report-suite")
+    drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="btlt-report-figures")
+    try:
+        computed = {computing.submit(compute, row): i for i, row in enumerate(rows)}
+        drawn = {}
+        for future in as_completed(computed):
+            i = computed[future]
+            row = rows[i]
+            path, checks, wall = future.result()
+            drawn[i] = drawing.submit(_finish_suite, row, build, path, checks, wall)
+            overall.update(round(estimate[row.name]))
+            if progress:
+                overall.write(f"[btlt report] {row.name}: {'pass' if all(checks.values()) else 'FAIL'} in {wall:.1f} s")
+        return [drawn[i].result() for i in range(len(rows))]
+    finally:
+        computing.shutdown(wait=True, cancel_futures=True)
+        drawing.shutdown(wait=True, cancel_futures=True)
+
+
 def _figure_names(figures: list[str], suite: str) -> list[str]:
     """``figures/<suite>_<name>.png`` -> ``<name>``, the key of the suite's ``HOW_TO_READ``."""
     return [Path(f).stem.removeprefix(f"{suite}_") for f in figures]
@@ -214,6 +259,7 @@ def build_report(
     dask_local: int | None = None,
     resume: bool = False,
     reward_key: str = "pair",
+    lanes: int | None = None,
 ) -> list[SuiteOutcome]:
     """Run the suites and write the report folder ``out`` atomically.
 
@@ -249,6 +295,12 @@ def build_report(
     reward_key : {"pair", "transition"}
         Keying of the library of every suite whose ``run`` takes
         ``reward_key`` (:mod:`btlt_ppl.envs.keys`); recorded in ``summary.json``.
+    lanes : int, optional
+        How many suites compute at once, each on its own thread, started in
+        registry order (default :data:`COMPUTE_LANES`, at most the number of
+        cores; 1 when the sweeps run on Dask). A suite's numbers do not depend
+        on it; its wall time, measured while another suite shares the cores,
+        does. Ctrl-C stops the report once the suites being computed return.
 
     Returns
     -------
@@ -286,6 +338,7 @@ def build_report(
     if reward_key not in REWARD_KEYS:
         raise ReportError(f"reward_key must be one of {REWARD_KEYS}; got {reward_key!r}")
 
+    lanes = _check_lanes(lanes)
     if scheduler is not None and dask_local is not None:
         raise ReportError("give --scheduler or --dask-local, not both")
     if dask_local is not None:
@@ -319,27 +372,12 @@ def build_report(
             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} est. s [{elapsed}<{remaining}]",
         ) as overall:
             runner = SweepRunner(client=client, store=store, resume=resume, progress=progress, force=force)
-            # A suite's figures, paragraph and table are drawn from its saved file on
-            # one worker thread while the next suite computes: XLA waits release the
-            # GIL, and a warm quick report otherwise leaves a core idle for the ~40 s
-            # of figures and files. The results do not depend on it (files only).
-            finisher = ThreadPoolExecutor(max_workers=1, thread_name_prefix="btlt-report-figures")
-            try:
-                finishing = []
-                for i, name in enumerate(names):
-                    overall.set_description(f"btlt report [{i + 1}/{len(names)}] {name}")
-                    row = entry(name, SUITES)
-                    path, checks, wall = _compute_suite(row, profile, int(seed), build, progress, runner, reward_key)
-                    finishing.append(finisher.submit(_finish_suite, row, build, path, checks, wall))
-                    overall.update(round(estimate[name]))
-                    if progress:
-                        passed = all(checks.values())
-                        overall.write(f"[btlt report] {name}: {'pass' if passed else 'FAIL'} in {wall:.1f} s")
-                outcomes = [f.result() for f in finishing]
-            finally:
-                # On an error or Ctrl-C, drop the suites not yet drawn and wait for the
-                # one being drawn, so nothing writes into the folder while it is removed.
-                finisher.shutdown(wait=True, cancel_futures=True)
+            num_lanes = 1 if client is not None else lanes
+            outcomes = _run_suites(
+                [entry(name, SUITES) for name in names], num_lanes, overall, estimate, progress,
+                lambda row: _compute_suite(row, profile, int(seed), build, progress, runner, reward_key),
+                build,
+            )
         _write_results_tree(build, [o.name for o in outcomes])
         total = time.perf_counter() - start
         versions = {"python": platform.python_version(), **result_versions(REPORT_PACKAGES)}

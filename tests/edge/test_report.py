@@ -123,3 +123,33 @@ def test_tiny_report_of_every_real_suite_has_every_section(tmp_path):
         for check in o.checks:
             assert check.rsplit("/", 1)[-1] in page
     assert "Settings and versions" in page
+
+
+def test_suites_on_two_lanes_report_in_registry_order_with_the_numbers_of_one_lane(tmp_path, monkeypatch):
+    # Two suites compute at once by default; the first one is the slower, so it
+    # finishes second, yet the outcomes, files and numbers are those of one lane.
+    import sys
+    import time
+
+    from conftest import _fake_suite
+
+    from btlt_ppl.report import build
+    from btlt_ppl.validation.registry import SuiteEntry
+
+    slow, fast = _fake_suite(), _fake_suite(passed=False)
+    run = slow.run
+    slow.run = lambda *a, **k: (time.sleep(0.5), run(*a, **k))[1]
+    monkeypatch.setitem(sys.modules, "slow_suite", slow)
+    monkeypatch.setitem(sys.modules, "fast_suite", fast)
+    monkeypatch.setattr(build, "SUITES", (SuiteEntry("slow", "slow_suite"), SuiteEntry("fast", "fast_suite")))
+    one = report.build_report(tmp_path / "one", profile="tiny", seed=2, progress=False, lanes=1)
+    two = report.build_report(tmp_path / "two", profile="tiny", seed=2, progress=False, lanes=2)
+    assert [o.name for o in two] == ["slow", "fast"] == [o.name for o in one]
+    assert [o.checks for o in two] == [o.checks for o in one] == [{"x_is_fine": True}, {"x_is_fine": False}]
+    assert [o.figures for o in two] == [o.figures for o in one]
+    for name in ("slow", "fast"):
+        assert (tmp_path / "one" / f"{name}.nc").read_bytes() == (tmp_path / "two" / f"{name}.nc").read_bytes()
+    with pytest.raises(report.ReportError, match="lanes must be an integer >= 1"):
+        report.build_report(tmp_path / "three", profile="tiny", progress=False, lanes=0)
+    bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "four"), "--profile", "tiny", "--lanes", "0"])
+    assert bad.exit_code == 2 and "lanes" in bad.output
