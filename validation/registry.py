@@ -87,7 +87,7 @@ class SuiteEntry:
 
 
 #: The report's suites, in report order. ``quick_seconds``: the warm quick
-#: report on an idle 2-core machine that the README's Quick start gives.
+#: report on an idle 2-core machine, one suite at a time (`btlt report --lanes 1`), each run alone.
 SUITES = (
     SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5),
     SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6),
