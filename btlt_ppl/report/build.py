@@ -187,7 +187,7 @@ def _finish_suite(row: SuiteEntry, build: Path, path: Path, checks: dict[str, bo
 
 #: Suites computed at once by default (threads). A warm quick report keeps
 #: about 1.3 of 2 cores busy with one suite at a time, since most of a suite's
-#: time is sequential scans; two at a time took 125 s against 168 s here.
+#: time is sequential scans; two at a time took 119 and 128 s against 168 s here.
 COMPUTE_LANES = 2
 
 
@@ -313,8 +313,8 @@ def build_report(
         existing ``out`` without ``force`` (or, with it, one that carries no
         :data:`REPORT_MARKER` and is not empty), the current folder as
         ``out``, an unwritable destination, both ``scheduler`` and
-        ``dask_local``, Dask missing for them, or an unknown ``reward_key``;
-        nothing is written then. Also when the finished report cannot be
+        ``dask_local``, Dask missing for them, an unknown ``reward_key``, or
+        ``lanes`` not an integer >= 1; nothing is written then. Also when the finished report cannot be
         moved to ``out``: it is then kept at the folder the message names.
     ChunkStoreError
         From the sweeps' chunk store (:mod:`btlt_ppl.validation.sweeps`): an
