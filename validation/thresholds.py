@@ -38,8 +38,9 @@ recorded once (one jitted, vmapped :func:`~btlt_ppl.slip.explore`) and
 replayed (:func:`~btlt_ppl.learning.rollout.replay_novelty`: one localizer
 update per step, with the novelty count of each of the 30 settings of
 ``critical_value`` and ``novelty_min_samples`` per statistic beside it; the
-flags equal those of a replay per setting bit for bit), under each keying (libraries learned from the same draws, keys from
-the recorded pairs and outcomes), with the full library and with the one that
+flags equal those of a replay per setting bit for bit), under each keying
+(libraries learned from the same draws, keys from the recorded pairs and
+outcomes), with the full library and with the one that
 leaves out the runs' target (every leave-one-out library has 13 tasks, so one compiled function
 serves them all). The novelty flags are reduced to the figures of merit inside
 the jit. The runs are a :class:`~btlt_ppl.validation.sweeps.Sweep` over the target

@@ -138,7 +138,12 @@ def test_suites_on_two_lanes_report_in_registry_order_with_the_numbers_of_one_la
 
     slow, fast = _fake_suite(), _fake_suite(passed=False)
     run = slow.run
-    slow.run = lambda *a, **k: (time.sleep(0.5), run(*a, **k))[1]
+
+    def slow_run(*args, **kwargs):
+        time.sleep(0.5)
+        return run(*args, **kwargs)
+
+    slow.run = slow_run
     monkeypatch.setitem(sys.modules, "slow_suite", slow)
     monkeypatch.setitem(sys.modules, "fast_suite", fast)
     monkeypatch.setattr(build, "SUITES", (SuiteEntry("slow", "slow_suite"), SuiteEntry("fast", "fast_suite")))

@@ -156,6 +156,14 @@ def test_replay_novelty_equals_a_replay_per_setting_bit_for_bit(library):
             setting = localizer.replace(correction="bonferroni", pair_level=level)
             np.testing.assert_array_equal(out.flags[1][k], replay(setting, pairs, rewards).novel)
             np.testing.assert_array_equal(out.num_exceed[1][k], replay_state(setting, pairs, rewards).num_exceed)
+        # An independent reference for the counts: the tests recomputed per
+        # pair in numpy and scipy from the recorded rewards (module docstring
+        # of inference.novelty: the target's sample mean against task i's mean).
+        z_count, p_t, tested = _numpy_novelty_tests(library, localizer, pairs, rewards)
+        for k, (cv, nm) in enumerate(zip(critical, min_samples)):
+            np.testing.assert_array_equal(out.num_exceed[0][k], z_count(cv, nm))
+        for k, level in enumerate(levels):
+            np.testing.assert_array_equal(out.num_exceed[1][k], ((p_t <= level) & tested).sum(-1))
     assert "True->False" in seen and "False->True" in seen  # flags that rise and fall
     # ... and counts that fall: a key rejected and then accepted again.
     loose = localizer.replace(critical_value=0.5)
@@ -166,6 +174,29 @@ def test_replay_novelty_equals_a_replay_per_setting_bit_for_bit(library):
 
     _, counts = jax.lax.scan(step, loose.init(), (ds.pair.values[0], ds.reward.values[0]))
     assert np.any(np.diff(np.asarray(counts), axis=0) < 0)
+
+
+def _numpy_novelty_tests(library, localizer, pairs, rewards):
+    """Per task: the count of pairs the z-test rejects (a function of its settings), each pair's Student-t p, and which pairs are tested."""
+    theta, tau, alpha, beta = (np.asarray(x).reshape(library.num_tasks, -1) for x in library.posterior)
+    var_mean = beta / (tau * (alpha - 1))
+    t0, k0, a0, b0 = (np.asarray(x) for x in localizer.target_prior)
+    keys = np.unique(pairs)
+    n = np.array([np.sum(pairs == q) for q in keys], float)
+    mean = np.array([rewards[pairs == q].mean() for q in keys])
+    m2 = np.array([np.sum((rewards[pairs == q] - rewards[pairs == q].mean()) ** 2) for q in keys])
+    # The target's normal-gamma posterior on each visited pair.
+    a_n = a0[keys] + n / 2
+    b_n = b0[keys] + m2 / 2 + k0[keys] * n * (mean - t0[keys]) ** 2 / (2 * (k0[keys] + n))
+    diff = mean - theta[:, keys]
+    variance = b_n / (a_n - 1) / n + var_mean[:, keys]
+    scale = np.sqrt(b_n / a_n / n + var_mean[:, keys])
+
+    def z_count(cv, nm):
+        return ((diff**2 > cv**2 * variance) & (n >= nm)).sum(-1)
+
+    p_t = 2 * stats.t.sf(np.abs(diff) / scale, 2 * a_n)
+    return z_count, p_t, n >= int(localizer.novelty_min_samples)
 
 
 @pytest.mark.parametrize(
