@@ -241,9 +241,14 @@ def generative_term(tables: LibraryTables, stats: RewardStats):
     return log_marginal_likelihood(_library_of(tables), stats)
 
 
-def generative_increment(tables: LibraryTables, stats: RewardStats, reward):
-    r"""The log predictive of one more reward given the key's earlier ones: the anytime step of :func:`generative_term`."""
-    return log_predictive_density(posterior(_library_of(tables), stats), reward)
+def generative_increment(tables: LibraryTables, stats: RewardStats, reward, *, series_only: bool = False):
+    r"""The log predictive of one more reward given the key's earlier ones: the anytime step of :func:`generative_term`.
+
+    ``series_only`` (static): every library :math:`\alpha_i` is at least
+    :data:`~btlt_ppl.inference.normal_gamma.SERIES_FROM`, so the posterior's
+    :math:`\alpha_i + n/2` is too (:func:`~btlt_ppl.inference.normal_gamma.log_gamma_half_ratio`).
+    """
+    return log_predictive_density(posterior(_library_of(tables), stats), reward, series_only=series_only)
 
 
 def sq_dist_term(tables: LibraryTables, target_mean, count, min_samples):

@@ -33,7 +33,14 @@ from btlt_ppl.inference.likelihoods import (
     sq_dist_term,
     trivial_term,
 )
-from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats, add_reward, empty_stats, posterior
+from btlt_ppl.inference.normal_gamma import (
+    SERIES_FROM,
+    NormalGamma,
+    RewardStats,
+    add_reward,
+    empty_stats,
+    posterior,
+)
 from btlt_ppl.inference.novelty import (
     Contrast,
     NoveltyResult,
@@ -102,6 +109,12 @@ class LocalizerState(NamedTuple):
     compensation: RunningCompensation
 
 
+def _all_at_least(values, bound) -> bool:
+    """Whether concrete ``values`` are all at least ``bound``; False for tracers."""
+    values = concrete(values)
+    return values is not None and bool(np.all(values >= bound))
+
+
 def _kahan_add(total, compensation, value):
     r"""Add :math:`x` to a Kahan sum :math:`(s, c)`, :math:`c` the amount :math:`s` holds beyond the exact sum.
 
@@ -147,7 +160,11 @@ class _PairTerms(NamedTuple):
     novel: jnp.ndarray
 
 
-_STATIC_FIELDS = ("statistic", "correction", "compensated")
+#: The task axis of :attr:`Localizer.rows` is padded to a multiple of this
+#: (8 float32 or float64 lanes cover AVX2 and AVX-512 vectors), so that an
+#: update's per-task terms fill whole vectors (:meth:`Localizer.update`).
+TASK_PAD = 8
+_STATIC_FIELDS = ("statistic", "correction", "compensated", "large_shapes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,11 +210,17 @@ class Localizer:
 
     Parameters
     ----------
-    tables : LibraryTables
-        The library's quantities, **pair-major** ``[P, n_tasks]`` so that an
-        update gathers one contiguous row.
-    target_prior : NormalGamma
-        The target's prior per flat pair, ``[P]``.
+    rows : array
+        ``[P, len(LibraryTables._fields), n_padded]``: the library's
+        :class:`LibraryTables`, packed **pair-major** so that an update reads
+        one contiguous block per reward (one gather instead of one per field:
+        with a million keys ten separate rows cost about 2.6 times as much,
+        measured), with the task axis padded to a multiple of
+        :data:`TASK_PAD` by repeating the last task (the padding is computed
+        and cut away, never summed). The :attr:`tables` property unpacks them.
+    pair_priors : array
+        ``[P, 8]``: the target's prior per flat pair (:attr:`target_prior`),
+        then the law of a new task (:attr:`novel_prior`), packed the same way.
     log_prior : array
         Normalised ``[n_tasks]`` log prior over tasks.
     min_samples : int array
@@ -210,8 +233,6 @@ class Localizer:
         :math:`c`, for the on-demand :meth:`novelty`.
     log_prior_novel : array
         ``[n_tasks + 1]`` log prior of the library tasks and :math:`T_{n+1}` (last).
-    novel_prior : NormalGamma
-        The law of a new task per flat pair, ``[P]``.
     pair_level : array
         :math:`(1 - c)/m`, the per-pair level of the Student-t :math:`p_t`
         of a corrected test (unused when ``correction="none"``).
@@ -221,21 +242,27 @@ class Localizer:
         The running novelty test (static).
     compensated : bool
         Whether the running sums are Kahan sums (static).
+    large_shapes : bool
+        Whether every library shape :math:`\alpha_i` is at least
+        :data:`~btlt_ppl.inference.normal_gamma.SERIES_FROM` (static, found by
+        :meth:`build` from a concrete library), so that the generative
+        increment's normalisers skip the log-gamma branch: the same values,
+        about a seventh less work per step.
     """
 
-    tables: LibraryTables
-    target_prior: NormalGamma
+    rows: jnp.ndarray
+    pair_priors: jnp.ndarray
     log_prior: jnp.ndarray
     min_samples: jnp.ndarray
     critical_value: jnp.ndarray
     novelty_min_samples: jnp.ndarray
     confidence: jnp.ndarray
     log_prior_novel: jnp.ndarray
-    novel_prior: NormalGamma
     pair_level: jnp.ndarray
     statistic: str = "sample_mean"
     correction: str = "none"
     compensated: bool = False
+    large_shapes: bool = False
 
     @classmethod
     def build(
@@ -327,7 +354,8 @@ class Localizer:
         flat = NormalGamma(
             *(jnp.broadcast_to(x, shape).reshape(num_tasks, num_pairs) for x in library)
         )
-        tables = LibraryTables(*(x.T for x in library_tables(flat)))
+        rows = jnp.stack([x.T for x in library_tables(flat)], axis=1)
+        rows = jnp.pad(rows, ((0, 0), (0, 0), (0, -num_tasks % TASK_PAD)), mode="edge")
         if novel_prior is None:
             novel_prior = novel_task_prior(library)
         novel_prior.validate()
@@ -342,19 +370,19 @@ class Localizer:
 
         corrected = correction != "none"
         return cls(
-            tables=tables,
-            target_prior=flat_pairs(target_prior),
+            rows=rows,
+            pair_priors=jnp.stack([*flat_pairs(target_prior), *flat_pairs(novel_prior)], axis=1),
             log_prior=log_task_posterior(jnp.asarray(log_prior, dtype)),
             min_samples=jnp.asarray(min_samples),
             critical_value=critical_z(confidence, num_comparisons if corrected else 1),
             novelty_min_samples=jnp.asarray(novelty_min_samples),
             confidence=jnp.asarray(confidence, dtype),
             log_prior_novel=with_novel_prior(log_prior, num_tasks, prior_novel, dtype),
-            novel_prior=flat_pairs(novel_prior),
             pair_level=jnp.asarray((1 - confidence) / num_comparisons if corrected else 0.0, dtype),
             statistic=statistic,
             correction=correction,
             compensated=compensated,
+            large_shapes=_all_at_least(library.alpha, SERIES_FROM),
         )
 
     def replace(self, **changes) -> Localizer:
@@ -362,14 +390,40 @@ class Localizer:
         return dataclasses.replace(self, **changes)
 
     @property
+    def tables(self) -> LibraryTables:
+        """The library's quantities, ``[P, n_tasks]`` each (unpacked from :attr:`rows`)."""
+        return LibraryTables(*(self.rows[:, i, : self.num_tasks] for i in range(self.rows.shape[1])))
+
+    @property
+    def target_prior(self) -> NormalGamma:
+        """The target's prior per flat pair, ``[P]`` each."""
+        return NormalGamma(*(self.pair_priors[:, i] for i in range(4)))
+
+    @property
+    def novel_prior(self) -> NormalGamma:
+        """The law of a new task per flat pair, ``[P]`` each."""
+        return NormalGamma(*(self.pair_priors[:, i] for i in range(4, 8)))
+
+    def _pair(self, pair):
+        """Key ``pair``'s library row (padded, ``[n_padded]``), target prior and new-task law (scalars): two gathers."""
+        # Materialised once: fused into each consumer, the gather would be
+        # repeated per use and keep those fusions from vectorising.
+        block, priors = jax.lax.optimization_barrier((self.rows[pair], self.pair_priors[pair]))
+        return (
+            LibraryTables(*(block[i] for i in range(block.shape[0]))),
+            NormalGamma(*(priors[i] for i in range(4))),
+            NormalGamma(*(priors[i] for i in range(4, 8))),
+        )
+
+    @property
     def num_pairs(self) -> int:
         """``P``, the number of flat pairs."""
-        return self.tables.theta.shape[0]
+        return self.rows.shape[0]
 
     @property
     def num_tasks(self) -> int:
         """The number of library tasks."""
-        return self.tables.theta.shape[1]
+        return self.log_prior.shape[-1]
 
     def _rejected(self, contrast: Contrast):
         if self.correction == "none":
@@ -391,6 +445,11 @@ class Localizer:
             novel=novel_term(novel, scored[..., 0], stats.count, self.min_samples),
         )
 
+    def _unpad(self, terms: _PairTerms) -> _PairTerms:
+        """The per-task terms of the real tasks (``novel`` has no task axis)."""
+        n = self.num_tasks
+        return terms._replace(**{k: getattr(terms, k)[..., :n] for k in ("btlt", "trivial", "sq_dist", "exceed")})
+
     def _exceed(self, tables: LibraryTables, stats_b: RewardStats, target: NormalGamma):
         contrast = null_contrast(tables, stats_b, target, self.statistic)
         tested = stats_b.count >= self.novelty_min_samples
@@ -409,14 +468,14 @@ class Localizer:
         (see :func:`~btlt_ppl.learning.rollout.replay_novelty`). Unchecked
         (jittable).
         """
-        row = LibraryTables(*(x[pair] for x in self.tables))
-        prior = NormalGamma(*(x[pair, None] for x in self.target_prior))
+        row, prior, _ = self._pair(pair)
+        prior = NormalGamma(*(x[..., None] for x in prior))
         stats_b = RewardStats(*(jnp.asarray(x)[..., None] for x in stats))
-        return self._exceed(row, stats_b, posterior(prior, stats_b))
+        return self._exceed(row, stats_b, posterior(prior, stats_b))[..., : self.num_tasks]
 
     def init(self) -> LocalizerState:
         """The state before any reward: empty statistics, all sums 0."""
-        dtype = self.tables.theta.dtype
+        dtype = self.rows.dtype
         zeros = jnp.zeros(self.num_tasks, dtype)
         return LocalizerState(
             stats=empty_stats(self.num_pairs, dtype),
@@ -445,9 +504,7 @@ class Localizer:
             concrete ``reward`` is not one finite number.
         """
         self.check_inputs(pair, reward, scalar=True)
-        row = LibraryTables(*(x[pair] for x in self.tables))
-        prior = NormalGamma(*(x[pair] for x in self.target_prior))
-        novel = NormalGamma(*(x[pair] for x in self.novel_prior))
+        row, prior, novel = self._pair(pair)
         # The barrier materialises the key's old statistics before the
         # in-place write below: without it XLA re-reads them from the [P]
         # buffers inside several fusions and copies those buffers every step
@@ -456,12 +513,18 @@ class Localizer:
         new_stats = add_reward(old_stats, reward)
         old = self._terms(row, prior, novel, old_stats)
         new = self._terms(row, prior, novel, new_stats)
+        increment = generative_increment(row, old_stats, reward, series_only=self.large_shapes)
+        # The terms are computed over the padded task axis, materialised, then
+        # cut to the real tasks: fused with the cut, XLA would compute them on
+        # the [..., n_tasks] layout, which a vector unit cannot fill when
+        # n_tasks is not a multiple of its width (7 times slower at 14 tasks).
+        old, new, increment = jax.lax.optimization_barrier((old, new, increment))
+        old, new, increment = self._unpad(old), self._unpad(new), increment[..., : self.num_tasks]
         comp = state.compensation
         btlt, comp_btlt = self._accumulate(state.log_lik_btlt, comp.btlt, new.btlt, old.btlt)
         trivial, comp_trivial = self._accumulate(state.log_lik_trivial, comp.trivial, new.trivial, old.trivial)
         sq_dist, comp_sq_dist = self._accumulate(state.sq_dist_mse, comp.sq_dist, new.sq_dist, old.sq_dist)
         novel_sum, comp_novel = self._accumulate(state.log_lik_novel, comp.novel, new.novel, old.novel)
-        increment = generative_increment(row, old_stats, reward)
         if self.compensated:
             generative, comp_generative = _kahan_add(state.log_lik_generative, comp.generative, increment)
         else:
@@ -609,7 +672,7 @@ class Localizer:
         """
         check_correction(correction)
         g = self.best_task(state)
-        tables = LibraryTables(*(x[:, g] for x in self.tables))
+        tables = LibraryTables(*self.rows[:, :, g].T)
         target = posterior(self.target_prior, state.stats)
         contrast = null_contrast(tables, state.stats, target, self.statistic)
         return novelty_decision(contrast, state.stats.count, self.confidence, self.novelty_min_samples, correction)

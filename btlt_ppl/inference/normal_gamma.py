@@ -364,10 +364,11 @@ def precision_variance(ng: NormalGamma):
 
 #: Above this shape the asymptotic series of :func:`log_gamma_half_ratio` is
 #: exact to rounding in float64 (its first omitted term is below 2e-15 there).
-_SERIES_FROM = 20.0
+#: Where :func:`log_gamma_half_ratio` switches to its asymptotic series.
+SERIES_FROM = 20.0
 
 
-def log_gamma_half_ratio(a):
+def log_gamma_half_ratio(a, *, series_only: bool = False):
     r""":math:`\log\Gamma(a + \tfrac12) - \log\Gamma(a)`, the normaliser of a Student-t of :math:`2a` degrees of freedom.
 
     For :math:`a \ge 20` it is the asymptotic series (Abramowitz and Stegun 6.1.47)
@@ -380,15 +381,22 @@ def log_gamma_half_ratio(a):
     loses :math:`\log_{10}(a \log a)` digits: in float32 a library shape of
     5,000 would carry an error of 0.005 nats into every term. Below 20 the
     log-gamma functions are used directly.
+
+    ``series_only=True`` (static) is for a caller that knows every
+    :math:`a \ge 20`: it returns the same values without evaluating the
+    log-gamma branch, which an elementwise choice computes everywhere (two
+    log-gamma calls per element, about a seventh of a localization step).
     """
     a = jnp.asarray(a, dtype=_float_dtype(a))
-    large = jnp.maximum(a, _SERIES_FROM)
+    large = jnp.maximum(a, SERIES_FROM)
     inv = 1 / large
     inv2 = inv * inv
     series = 0.5 * jnp.log(large) - inv * (1 / 8 - inv2 * (1 / 192 - inv2 * (1 / 640 - inv2 * 17 / 14336)))
-    small = jnp.minimum(a, _SERIES_FROM)
+    if series_only:
+        return series
+    small = jnp.minimum(a, SERIES_FROM)
     direct = gammaln(small + 0.5) - gammaln(small)
-    return jnp.where(a >= _SERIES_FROM, series, direct)
+    return jnp.where(a >= SERIES_FROM, series, direct)
 
 
 def log_marginal_likelihood(prior: NormalGamma, stats: RewardStats):
@@ -426,7 +434,7 @@ def log_marginal_likelihood(prior: NormalGamma, stats: RewardStats):
     )
 
 
-def log_predictive_density(ng: NormalGamma, reward):
+def log_predictive_density(ng: NormalGamma, reward, *, series_only: bool = False):
     r"""Log density of one new reward under the predictive of ``ng``.
 
     .. math::
@@ -436,12 +444,13 @@ def log_predictive_density(ng: NormalGamma, reward):
         - \frac12\log\frac{2\pi\beta(\tau + 1)}{\tau}
         - \left(\alpha + \frac12\right)\log\!\left(1 + \frac{\tau (r - \theta)^2}{2\beta(\tau + 1)}\right),
 
-    with the normaliser from :func:`log_gamma_half_ratio`.
+    with the normaliser from :func:`log_gamma_half_ratio` (``series_only``: every
+    :math:`\alpha \ge 20`, passed on).
     """
     theta, tau, alpha, beta = ng
     spread = 2 * beta * (tau + 1) / tau
     return (
-        log_gamma_half_ratio(alpha)
+        log_gamma_half_ratio(alpha, series_only=series_only)
         - 0.5 * jnp.log(jnp.pi * spread)
         - (alpha + 0.5) * jnp.log1p((reward - theta) ** 2 / spread)
     )

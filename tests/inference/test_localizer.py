@@ -17,6 +17,7 @@ from btlt_ppl.inference import (
     task_frequency_log_prior,
     task_posterior,
 )
+from btlt_ppl.inference.normal_gamma import RewardStats
 
 NUM_TASKS, SHAPE = 4, (3, 2)
 NUM_PAIRS = 6
@@ -256,6 +257,41 @@ def test_the_localizer_respects_float32():
     localizer = Localizer.build(library32, across_library_prior(library32))
     state = localizer.update(localizer.init(), 3, jnp.float32(0.5))
     assert state.log_lik_btlt.dtype == jnp.float32 and state.stats.mean.dtype == jnp.float32
+
+
+@pytest.mark.parametrize("low, large", [(20.0, True), (1.5, False)])
+def test_the_generative_sum_equals_scipy_on_either_side_of_the_series_switch(low, large):
+    # Library shapes all >= 20 let the generative increment skip the
+    # log-gamma branch (``large_shapes``); shapes from 1.5 up must keep it.
+    # Both are scored against scipy's multivariate t of each pair's rewards.
+    rng = np.random.default_rng(11)
+    library = LIBRARY._replace(alpha=jnp.asarray(rng.uniform(low, 40.0, (NUM_TASKS, *SHAPE))))
+    localizer = Localizer.build(library, subjective_prior(*PRIOR, shape=SHAPE))
+    assert localizer.large_shapes is large
+    pairs = rng.integers(0, NUM_PAIRS, 60)
+    rewards = rng.normal(size=60)
+    flat = NormalGamma(*(np.asarray(x).reshape(NUM_TASKS, NUM_PAIRS) for x in library))
+    novel = [np.asarray(x).reshape(NUM_PAIRS) for x in novel_task_prior(library)]
+    want = scipy_reference(flat, pairs, rewards, 1, 7, 0.95, "sample_mean", novel)["generative"]
+
+    def generative(localizer):
+        return run(localizer, jax.jit(localizer.update), pairs, rewards).log_lik_generative
+
+    np.testing.assert_allclose(generative(localizer), want, rtol=1e-9, atol=1e-9)
+    if not large:
+        # The check has power: the series alone is wrong below the switch.
+        assert np.max(np.abs(generative(localizer.replace(large_shapes=True)) - want)) > 1e-3
+
+
+def test_the_task_axis_is_padded_for_vectors_and_cut_away_everywhere():
+    assert LOCALIZER.rows.shape == (NUM_PAIRS, 10, 8) and LOCALIZER.num_tasks == NUM_TASKS
+    assert LOCALIZER.tables.theta.shape == (NUM_PAIRS, NUM_TASKS)
+    np.testing.assert_array_equal(LOCALIZER.tables.theta.T, np.asarray(LIBRARY.theta).reshape(NUM_TASKS, -1))
+    state = LOCALIZER.update(LOCALIZER.init(), 2, 0.4)
+    assert state.log_lik_btlt.shape == state.num_exceed.shape == (NUM_TASKS,)
+    assert LOCALIZER.rejections(2, RewardStats(*(x[2] for x in state.stats))).shape == (NUM_TASKS,)
+    eight = NormalGamma(*(jnp.concatenate([x, x]) for x in LIBRARY))
+    assert Localizer.build(eight, across_library_prior(eight)).rows.shape[2] == 8
 
 
 # --------------------------------------------------------------------------- bad input
