@@ -19,6 +19,8 @@ realised ``outcome``, so one trajectory replays under either keying:
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import NamedTuple
 
@@ -56,6 +58,7 @@ __all__ = [
     "make_localizer",
     "NOVELTY_FIELDS",
     "NoveltyReplay",
+    "default_workers",
     "replay",
     "replay_novelty",
     "replay_state",
@@ -299,6 +302,32 @@ def _batched_scan(
     return jax.vmap(one, axis_name=SEED_AXIS)(keys)
 
 
+def default_workers() -> int:
+    """The default ``workers`` of :func:`run_localization`: the CPU cores on the CPU backend, else 1."""
+    return max(1, os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
+
+
+def _in_chunks(keys, workers: int, static: dict, dynamic: dict):
+    """:func:`_batched_scan` of ``keys`` as ``workers`` equal chunks of the seed axis on as many threads, joined as NumPy arrays.
+
+    The last chunk is padded with copies of the last key (their results are
+    dropped), so that every chunk has one shape and one compiled program. The
+    first chunk is dispatched here, which compiles the program (or finds it in
+    ``jit``'s cache) before the threads dispatch the others.
+    """
+    num_seeds = keys.shape[0]
+    run = partial(_batched_scan, **static, **dynamic)
+    if workers <= 1:
+        return jax.tree.map(np.asarray, run(keys))
+    size = -(-num_seeds // workers)
+    padded = jnp.concatenate([keys, jnp.repeat(keys[-1:], size * workers - num_seeds, axis=0)])
+    chunks = [padded[i * size : (i + 1) * size] for i in range(workers)]
+    first = run(chunks[0])
+    with ThreadPoolExecutor(workers - 1) as pool:
+        rest = list(pool.map(lambda chunk: jax.block_until_ready(run(chunk)), chunks[1:]))
+    return jax.tree.map(lambda *x: np.concatenate([np.asarray(y) for y in x])[:num_seeds], first, *rest)
+
+
 def replay(localizer: Localizer, pairs, rewards) -> StepRecord:
     """Feed recorded keys ``pairs`` and ``rewards`` (``[steps]``) to ``localizer``; vmap it freely.
 
@@ -515,6 +544,7 @@ def run_localization(
     info_lambda: float = 1.0,
     replan_tv: float = 0.1,
     replan_every: int = 100,
+    workers: int | None = None,
 ) -> xr.Dataset:
     """Localize ``target`` from ``num_seeds`` independent agents of ``num_steps`` world steps.
 
@@ -556,6 +586,12 @@ def run_localization(
     info_lambda, replan_tv, replan_every
         Settings of the information-directed policies
         (:func:`~btlt_ppl.learning.active.build_active_model`).
+    workers : int, optional
+        Split the seeds into this many equal chunks, run at once on as many
+        threads (XLA releases the GIL, and one rollout keeps about one core
+        busy). Default: the number of CPU cores when JAX computes on the CPU
+        (:func:`default_workers`), 1 on an accelerator. Every seed computes
+        alone, so the results are the same for every ``workers``.
 
     Returns
     -------
@@ -610,22 +646,20 @@ def run_localization(
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
     )
+    workers = default_workers() if workers is None else check_count("workers", workers)
     keys = jax.random.split(key, int(num_seeds))
-    rec = _batched_scan(
-        keys,
-        world,
-        params,
-        localizer,
-        jnp.asarray(library.q_values),
-        int(num_steps),
-        policy,
-        epsilon,
-        reward_key,
-        record,
-        int(record_every) if record == "thinned" else 1,
-        active,
+    static = dict(
+        world=world,
+        num_steps=int(num_steps),
+        policy=policy,
+        reward_key=reward_key,
+        record=record,
+        record_every=int(record_every) if record == "thinned" else 1,
     )
-    rec = jax.tree.map(np.asarray, rec)
+    dynamic = dict(
+        params=params, localizer=localizer, q_values=jnp.asarray(library.q_values), epsilon=epsilon, active=active
+    )
+    rec = _in_chunks(keys, min(int(workers), int(num_seeds)), static, dynamic)
     settle = {}
     if record == "final":
         settle = {
