@@ -18,6 +18,11 @@ Welford statistics, and BTLT recomputed over every visited pair after each
 step, as a reader would first write it. ``speedup_vs_numpy`` divides the
 fastest rollout's agent-steps/s by the numpy loop's.
 
+The rollouts split the seeds over ``workers`` threads (the CPU cores:
+:func:`~btlt_ppl.learning.rollout.default_workers`); ``pair_final_one_worker``
+is the final-record rollout on one thread, and ``workers_over_one`` what the
+split adds.
+
 Usage: ``python benchmarks/bench_rollout.py [--seeds N] [--steps T] [--repeats R] [--numpy-steps N] [--x64]``.
 """
 
@@ -94,18 +99,23 @@ def main() -> None:
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
     }
-    runs = (("pair", "full"), ("pair", "final"), ("transition", "full"))
+    from btlt_ppl.learning.rollout import default_workers
+
+    result["workers"] = default_workers()
+    # The last run is the fastest configuration on one thread: what the
+    # seeds-over-threads split adds.
+    runs = (("pair", "full", None), ("pair", "final", None), ("transition", "full", None), ("pair", "final", 1))
     libraries = {}
-    for reward_key, record in runs:
+    for reward_key, record, workers in runs:
         if reward_key not in libraries:
             libraries[reward_key] = build_library(
                 suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
             )
         library = libraries[reward_key]
 
-        def run(library=library, record=record):
+        def run(library=library, record=record, workers=workers):
             return run_localization(
-                library, None, 0, args.steps, args.seeds, key=jax.random.key(2), record=record
+                library, None, 0, args.steps, args.seeds, key=jax.random.key(2), record=record, workers=workers
             )
 
         run()
@@ -114,13 +124,14 @@ def main() -> None:
             start = time.perf_counter()
             run()
             times.append(time.perf_counter() - start)
-        name = reward_key if record == "full" else f"{reward_key}_{record}"
+        name = (reward_key if record == "full" else f"{reward_key}_{record}") + ("_one_worker" if workers else "")
         result[f"{name}_agent_steps_per_s"] = args.seeds * args.steps / min(times)
         result[f"{reward_key}_num_keys"] = int(library.posterior.theta[0].size)
     result["ratio"] = result["pair_agent_steps_per_s"] / result["transition_agent_steps_per_s"]
     result["within_1_5x"] = result["ratio"] <= 1.5
     result["meets_1e6"] = min(result["pair_agent_steps_per_s"], result["transition_agent_steps_per_s"]) >= 1e6
     result["final_over_full"] = result["pair_final_agent_steps_per_s"] / result["pair_agent_steps_per_s"]
+    result["workers_over_one"] = result["pair_final_agent_steps_per_s"] / result["pair_final_one_worker_agent_steps_per_s"]
     fastest = max(result["pair_agent_steps_per_s"], result["pair_final_agent_steps_per_s"])
     result["numpy_steps"] = args.numpy_steps
     result["numpy_agent_steps_per_s"] = numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps)

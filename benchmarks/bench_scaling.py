@@ -2,7 +2,9 @@
 
 ``Localizer.update`` inside a jitted ``lax.scan`` of ``--updates`` random
 (key, reward) pairs, float32, best of ``--repeats`` timed runs after one
-compiling run:
+compiling run
+(the Kahan and plain variants of one size interleaved, so that their ratio
+comes from one run):
 
 - against tasks: 14, 100, 1,000, 10,000 tasks at 3,200 keys (the four-corner
   world's pairs); O(n_tasks) means a cost linear in the tasks;
@@ -45,18 +47,25 @@ def run(localizer, pairs, rewards):
     return jax.lax.scan(body, localizer.init(), (pairs, rewards))[0]
 
 
-def seconds_per_update(num_tasks: int, num_keys: int, compensated: bool, num_updates: int, repeats: int) -> float:
-    localizer = make_localizer(num_tasks, num_keys, compensated)
+def seconds_per_update(num_tasks: int, num_keys: int, compensated, num_updates: int, repeats: int):
+    """Best seconds per update of each of ``compensated`` (a tuple of bools), timed interleaved on one key and reward stream.
+
+    Each repeat times every variant once, in turn, so that a slow spell of
+    the machine hits all of them alike and their ratio is measured in one run.
+    """
     key_pair, key_reward = jax.random.split(jax.random.key(0))
     pairs = jax.random.randint(key_pair, (num_updates,), 0, num_keys)
     rewards = jax.random.normal(key_reward, (num_updates,), jnp.float32)
-    jax.block_until_ready(run(localizer, pairs, rewards))
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+    localizers = [make_localizer(num_tasks, num_keys, c) for c in compensated]
+    for localizer in localizers:
         jax.block_until_ready(run(localizer, pairs, rewards))
-        times.append(time.perf_counter() - start)
-    return min(times) / num_updates
+    times = [[] for _ in localizers]
+    for _ in range(repeats):
+        for localizer, spent in zip(localizers, times):
+            start = time.perf_counter()
+            jax.block_until_ready(run(localizer, pairs, rewards))
+            spent.append(time.perf_counter() - start)
+    return [min(spent) / num_updates for spent in times]
 
 
 def plot(result: dict, path: Path) -> None:
@@ -82,12 +91,11 @@ def plot(result: dict, path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20_000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
     args = parser.parse_args()
-    per_task = [seconds_per_update(n, 3200, True, args.updates, args.repeats) for n in TASKS]
-    per_key = [seconds_per_update(14, n, True, args.updates, args.repeats) for n in KEYS]
-    per_key_plain = [seconds_per_update(14, n, False, args.updates, args.repeats) for n in KEYS]
+    per_task = [seconds_per_update(n, 3200, (True,), args.updates, args.repeats)[0] for n in TASKS]
+    per_key, per_key_plain = zip(*(seconds_per_update(14, n, (True, False), args.updates, args.repeats) for n in KEYS))
     result = {
         "benchmark": "scaling",
         "dtype": "float32",
