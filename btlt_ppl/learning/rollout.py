@@ -302,9 +302,11 @@ def _batched_scan(
     return jax.vmap(one, axis_name=SEED_AXIS)(keys)
 
 
-def default_workers() -> int:
-    """The default ``workers`` of :func:`run_localization`: the CPU cores on the CPU backend, else 1."""
-    return max(1, os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
+def default_workers(policy: str = "random") -> int:
+    """The default ``workers`` of :func:`run_localization`: the CPU cores on the CPU backend for ``policy`` "random" or "task_switching", else 1."""
+    if jax.default_backend() != "cpu" or policy in ACTIVE_POLICIES:
+        return 1
+    return max(1, os.cpu_count() or 1)
 
 
 def _in_chunks(keys, workers: int, static: dict, dynamic: dict):
@@ -588,10 +590,14 @@ def run_localization(
         (:func:`~btlt_ppl.learning.active.build_active_model`).
     workers : int, optional
         Split the seeds into this many equal chunks, run at once on as many
-        threads (XLA releases the GIL, and one rollout keeps about one core
-        busy). Default: the number of CPU cores when JAX computes on the CPU
-        (:func:`default_workers`), 1 on an accelerator. Every seed computes
-        alone, so the results are the same for every ``workers``.
+        threads (XLA releases the GIL, and one rollout of small per-step ops
+        keeps about one core busy). Default (:func:`default_workers`): the
+        number of CPU cores when JAX computes on the CPU and the policy is
+        ``"random"`` or ``"task_switching"``; 1 on an accelerator and for the
+        information-directed policies, whose planning already spreads over the
+        cores (two chunks at once made the active suite 4 times slower).
+        Every seed computes alone, so the results are the same for every
+        ``workers``.
 
     Returns
     -------
@@ -646,7 +652,7 @@ def run_localization(
     localizer = make_localizer(
         library, target_prior, prior_tau, log_prior, min_samples, confidence, novelty_min_samples, statistic
     )
-    workers = default_workers() if workers is None else check_count("workers", workers)
+    workers = default_workers(policy) if workers is None else check_count("workers", workers)
     keys = jax.random.split(key, int(num_seeds))
     static = dict(
         world=world,
