@@ -26,6 +26,7 @@ import numpyro.distributions as dist
 from numpyro.infer import MCMC, NUTS
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.models._handlers import HANDLER_LOCK
 
 __all__ = ["normal_gamma_model", "sample_nuts"]
 
@@ -83,7 +84,8 @@ def sample_nuts(
         chain_method="vectorized",
         progress_bar=False,
     )
-    mcmc.run(key, prior, reward=reward, extra_fields=("diverging",))
+    with HANDLER_LOCK:
+        mcmc.run(key, prior, reward=reward, extra_fields=("diverging",))
     samples = mcmc.get_samples(group_by_chain=True)
     samples["diverging"] = mcmc.get_extra_fields(group_by_chain=True)["diverging"]
     return samples

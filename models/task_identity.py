@@ -47,6 +47,7 @@ from numpyro.contrib.funsor import config_enumerate
 from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.models._handlers import HANDLER_LOCK
 
 __all__ = [
     "KERNELS",
@@ -210,7 +211,7 @@ def sample_task_identity(
         chain_method=chain_method,
         progress_bar=False,
     )
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), HANDLER_LOCK:
         # Mapping chains with jax.vmap donates buffers XLA cannot always reuse;
         # the warning is about memory reuse only, never about the draws.
         warnings.filterwarnings("ignore", message="Some donated buffers were not usable")

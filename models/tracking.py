@@ -43,6 +43,7 @@ from numpyro.contrib.funsor import config_enumerate, enum, log_density
 from numpyro.ops.indexing import Vindex
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
+from btlt_ppl.models._handlers import HANDLER_LOCK
 
 __all__ = ["TrackingDraw", "enumerated_log_evidence", "sample_tracking", "tracking_model"]
 
@@ -144,7 +145,8 @@ def enumerated_log_evidence(library: NormalGamma, novel_prior, key_index, reward
     r""":math:`\log p(r_{1:T})` of :func:`tracking_model` with every ``state`` summed out by ``funsor``."""
     model = enum(config_enumerate(tracking_model), first_available_dim=-1)
     args = (library, novel_prior, jnp.asarray(key_index), jnp.asarray(reward), switch_prob, log_init)
-    log_evidence, _ = log_density(model, args, {}, {})
+    with HANDLER_LOCK:
+        log_evidence, _ = log_density(model, args, {}, {})
     return log_evidence
 
 

@@ -61,6 +61,7 @@ from scipy import stats
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
 from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
+from btlt_ppl.models._handlers import HANDLER_LOCK
 from btlt_ppl.models.task_identity import (
     sample_task_identity,
     task_identity_marginal_model,
@@ -146,13 +147,14 @@ def enumerated_log_posterior(library: NormalGamma, key_index, reward, log_prior=
     """
     model = enum(config_enumerate(task_identity_marginal_model), first_available_dim=-2)
     args = (library, key_index, log_prior)
-    log_evidence, _ = enumerated_log_density(model, args, {"reward": reward}, {})
-    per_task = jnp.stack(
-        [
-            log_density(task_identity_marginal_model, args, {"reward": reward}, {"task": jnp.asarray(i)})[0]
-            for i in range(jnp.shape(library.theta)[0])
-        ]
-    )
+    with HANDLER_LOCK:
+        log_evidence, _ = enumerated_log_density(model, args, {"reward": reward}, {})
+        per_task = jnp.stack(
+            [
+                log_density(task_identity_marginal_model, args, {"reward": reward}, {"task": jnp.asarray(i)})[0]
+                for i in range(jnp.shape(library.theta)[0])
+            ]
+        )
     return log_evidence, per_task - logsumexp(per_task)
 
 
