@@ -26,7 +26,7 @@ import numpyro.distributions as dist
 from numpyro.infer import MCMC, NUTS
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
-from btlt_ppl.models._handlers import HANDLER_LOCK
+from btlt_ppl.models.locks import HANDLER_LOCK
 
 __all__ = ["normal_gamma_model", "sample_nuts"]
 

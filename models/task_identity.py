@@ -47,7 +47,7 @@ from numpyro.contrib.funsor import config_enumerate
 from numpyro.infer import MCMC, NUTS, DiscreteHMCGibbs
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
-from btlt_ppl.models._handlers import HANDLER_LOCK
+from btlt_ppl.models.locks import HANDLER_LOCK
 
 __all__ = [
     "KERNELS",

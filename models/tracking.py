@@ -43,7 +43,7 @@ from numpyro.contrib.funsor import config_enumerate, enum, log_density
 from numpyro.ops.indexing import Vindex
 
 from btlt_ppl.inference.normal_gamma import NormalGamma
-from btlt_ppl.models._handlers import HANDLER_LOCK
+from btlt_ppl.models.locks import HANDLER_LOCK
 
 __all__ = ["TrackingDraw", "enumerated_log_evidence", "sample_tracking", "tracking_model"]
 

@@ -61,7 +61,7 @@ from scipy import stats
 from btlt_ppl.inference import generative_log_likelihood, log_task_posterior
 from btlt_ppl.inference.checks import check_count
 from btlt_ppl.inference.normal_gamma import NormalGamma, RewardStats
-from btlt_ppl.models._handlers import HANDLER_LOCK
+from btlt_ppl.models.locks import HANDLER_LOCK
 from btlt_ppl.models.task_identity import (
     sample_task_identity,
     task_identity_marginal_model,

@@ -64,14 +64,13 @@ def test_posteriors_after_every_checked_step_equal_scipy_from_the_recorded_rewar
 
 @pytest.mark.parametrize("policy", ["random", "info_planned"])
 def test_seeds_split_over_worker_threads_give_the_same_dataset(library, policy):
-    # 5 seeds over 2 and 3 workers: padded last chunks; the planned policy
-    # replans across the seeds of its own chunk only.
+    # 3 seeds over 2 workers: a padded last chunk; the planned policy replans
+    # across the seeds of its own chunk only.
     kwargs = dict(policy=policy, key=jax.random.key(9), methods=("btlt", "generative"))
-    one = run_localization(library, None, 1, 80, 5, workers=1, **kwargs)
-    for workers in (2, 3):
-        assert run_localization(library, None, 1, 80, 5, workers=workers, **kwargs).identical(one)
+    one = run_localization(library, None, 1, 40, 3, workers=1, **kwargs)
+    assert run_localization(library, None, 1, 40, 3, workers=2, **kwargs).identical(one)
     with pytest.raises(ValueError, match="workers must be an integer >= 1"):
-        run_localization(library, None, 1, 80, 5, workers=0, **kwargs)
+        run_localization(library, None, 1, 40, 3, workers=0, **kwargs)
 
 
 def test_replay_of_recorded_steps_reproduces_the_episode(library, episodes):

@@ -17,7 +17,7 @@ import numpy as np
 import numpyro.primitives
 
 from btlt_ppl import NormalGamma
-from btlt_ppl.models._handlers import HANDLER_LOCK
+from btlt_ppl.models.locks import HANDLER_LOCK
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.models.tracking import enumerated_log_evidence
 
