@@ -200,12 +200,7 @@ def _check_lanes(lanes) -> int:
 
 
 def _run_suites(rows, lanes, overall, estimate, progress, compute, build) -> list[SuiteOutcome]:
-    """Compute ``rows`` on ``lanes`` threads, longest ``estimate`` first, drawing each on one more thread as it finishes.
-
-    Outcomes come back in the order of ``rows``. Starting the longest suites
-    first keeps a short one, not a long one, for the end, when the other lane
-    may have nothing left to compute (a cold quick report ended with the
-    active and tracking suites, the two longest, computing beside each other).
+    """Compute ``rows`` on ``lanes`` threads in their order, drawing each on one more thread as it finishes.
 
     A suite's figures, paragraph and table are drawn from its saved file on
     one worker thread while suites compute: XLA waits release the GIL, and a
@@ -218,8 +213,7 @@ def _run_suites(rows, lanes, overall, estimate, progress, compute, build) -> lis
     computing = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix="btlt-report-suite")
     drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="btlt-report-figures")
     try:
-        order = sorted(range(len(rows)), key=lambda i: -estimate[rows[i].name])
-        computed = {computing.submit(compute, rows[i]): i for i in order}
+        computed = {computing.submit(compute, row): i for i, row in enumerate(rows)}
         drawn = {}
         for future in as_completed(computed):
             i = computed[future]

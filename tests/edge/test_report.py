@@ -158,24 +158,3 @@ def test_suites_on_two_lanes_report_in_registry_order_with_the_numbers_of_one_la
         report.build_report(tmp_path / "three", profile="tiny", progress=False, lanes=0)
     bad = runner.invoke(cli.app, ["report", "--out", str(tmp_path / "four"), "--profile", "tiny", "--lanes", "0"])
     assert bad.exit_code == 2 and "lanes" in bad.output
-
-
-def test_suites_start_longest_estimate_first_and_report_in_their_order(monkeypatch):
-    from types import SimpleNamespace
-
-    from btlt_ppl.report import build
-
-    rows = [SimpleNamespace(name=n) for n in ("a", "b", "c")]
-    started = []
-
-    def compute(row):
-        started.append(row.name)
-        return row.name, {"ok": True}, 0.0
-
-    def finish(row, _build, path, checks, wall):
-        return path
-
-    overall = SimpleNamespace(update=lambda n: None, write=lambda s: None)
-    monkeypatch.setattr(build, "_finish_suite", finish)
-    out = build._run_suites(rows, 1, overall, {"a": 1.0, "b": 5.0, "c": 3.0}, False, compute, None)
-    assert started == ["b", "c", "a"] and out == ["a", "b", "c"]
