@@ -409,11 +409,8 @@ class Localizer:
         # Materialised once: fused into each consumer, the gather would be
         # repeated per use and keep those fusions from vectorising.
         block, priors = jax.lax.optimization_barrier((self.rows[pair], self.pair_priors[pair]))
-        return (
-            LibraryTables(*(block[i] for i in range(block.shape[0]))),
-            NormalGamma(*(priors[i] for i in range(4))),
-            NormalGamma(*(priors[i] for i in range(4, 8))),
-        )
+        rows, priors = jnp.unstack(block, axis=-2), jnp.unstack(priors, axis=-1)
+        return LibraryTables(*rows), NormalGamma(*priors[:4]), NormalGamma(*priors[4:])
 
     @property
     def num_pairs(self) -> int:
