@@ -75,6 +75,18 @@ BUGS = (
         "        scored = target.theta",
     ),
     Bug(
+        "padded_tasks_cut_off_by_one",
+        "btlt_ppl/inference/localizer.py",
+        '        return terms._replace(**{k: getattr(terms, k)[..., :n] for k in ("btlt", "trivial", "sq_dist", "exceed")})',
+        '        return terms._replace(**{k: getattr(terms, k)[..., 1 : n + 1] for k in ("btlt", "trivial", "sq_dist", "exceed")})',
+    ),
+    Bug(
+        "generative_series_below_its_switch",
+        "btlt_ppl/inference/localizer.py",
+        "            large_shapes=_all_at_least(library.alpha, SERIES_FROM),",
+        "            large_shapes=True,",
+    ),
+    Bug(
         "novel_predictive_without_prior_spread",
         "btlt_ppl/inference/likelihoods.py",
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",

@@ -115,6 +115,12 @@ def _all_at_least(values, bound) -> bool:
     return values is not None and bool(np.all(values >= bound))
 
 
+def _unpack_priors(priors) -> tuple[NormalGamma, NormalGamma]:
+    """The target prior and the new-task law from :attr:`Localizer.pair_priors` (``[..., 8]``)."""
+    fields = jnp.unstack(priors, axis=-1)
+    return NormalGamma(*fields[:4]), NormalGamma(*fields[4:])
+
+
 def _kahan_add(total, compensation, value):
     r"""Add :math:`x` to a Kahan sum :math:`(s, c)`, :math:`c` the amount :math:`s` holds beyond the exact sum.
 
@@ -392,25 +398,24 @@ class Localizer:
     @property
     def tables(self) -> LibraryTables:
         """The library's quantities, ``[P, n_tasks]`` each (unpacked from :attr:`rows`)."""
-        return LibraryTables(*(self.rows[:, i, : self.num_tasks] for i in range(self.rows.shape[1])))
+        return LibraryTables(*jnp.unstack(self.rows[..., : self.num_tasks], axis=1))
 
     @property
     def target_prior(self) -> NormalGamma:
         """The target's prior per flat pair, ``[P]`` each."""
-        return NormalGamma(*(self.pair_priors[:, i] for i in range(4)))
+        return _unpack_priors(self.pair_priors)[0]
 
     @property
     def novel_prior(self) -> NormalGamma:
         """The law of a new task per flat pair, ``[P]`` each."""
-        return NormalGamma(*(self.pair_priors[:, i] for i in range(4, 8)))
+        return _unpack_priors(self.pair_priors)[1]
 
     def _pair(self, pair):
         """Key ``pair``'s library row (padded, ``[n_padded]``), target prior and new-task law (scalars): two gathers."""
         # Materialised once: fused into each consumer, the gather would be
         # repeated per use and keep those fusions from vectorising.
         block, priors = jax.lax.optimization_barrier((self.rows[pair], self.pair_priors[pair]))
-        rows, priors = jnp.unstack(block, axis=-2), jnp.unstack(priors, axis=-1)
-        return LibraryTables(*rows), NormalGamma(*priors[:4]), NormalGamma(*priors[4:])
+        return LibraryTables(*jnp.unstack(block, axis=-2)), *_unpack_priors(priors)
 
     @property
     def num_pairs(self) -> int:

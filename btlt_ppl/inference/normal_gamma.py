@@ -364,7 +364,6 @@ def precision_variance(ng: NormalGamma):
 
 #: Above this shape the asymptotic series of :func:`log_gamma_half_ratio` is
 #: exact to rounding in float64 (its first omitted term is below 2e-15 there).
-#: Where :func:`log_gamma_half_ratio` switches to its asymptotic series.
 SERIES_FROM = 20.0
 
 

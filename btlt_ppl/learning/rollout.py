@@ -322,8 +322,7 @@ def _in_chunks(keys, workers: int, static: dict, dynamic: dict):
     if workers <= 1:
         return jax.tree.map(np.asarray, run(keys))
     size = -(-num_seeds // workers)
-    padded = jnp.concatenate([keys, jnp.repeat(keys[-1:], size * workers - num_seeds, axis=0)])
-    chunks = [padded[i * size : (i + 1) * size] for i in range(workers)]
+    chunks = [keys[index] for index in np.minimum(np.arange(size * workers), num_seeds - 1).reshape(workers, size)]
     first = run(chunks[0])
     with ThreadPoolExecutor(workers - 1) as pool:
         rest = list(pool.map(lambda chunk: jax.block_until_ready(run(chunk)), chunks[1:]))

@@ -277,10 +277,12 @@ def test_the_generative_sum_equals_scipy_on_either_side_of_the_series_switch(low
     def generative(localizer):
         return run(localizer, jax.jit(localizer.update), pairs, rewards).log_lik_generative
 
-    np.testing.assert_allclose(generative(localizer), want, rtol=1e-9, atol=1e-9)
+    # RTOL: the float64 contract of the running sums (top of this file).
+    np.testing.assert_allclose(generative(localizer), want, rtol=RTOL, atol=RTOL)
     if not large:
-        # The check has power: the series alone is wrong below the switch.
-        assert np.max(np.abs(generative(localizer.replace(large_shapes=True)) - want)) > 1e-3
+        # The check has power: below the switch the series alone is off by
+        # 13 nats on this case (measured), far beyond RTOL.
+        assert np.max(np.abs(generative(localizer.replace(large_shapes=True)) - want)) > 1.0
 
 
 def test_the_task_axis_is_padded_for_vectors_and_cut_away_everywhere():

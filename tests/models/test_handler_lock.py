@@ -21,8 +21,9 @@ from btlt_ppl.models.locks import HANDLER_LOCK
 from btlt_ppl.models.normal_gamma import sample_nuts
 from btlt_ppl.models.tracking import enumerated_log_evidence
 
-#: Long enough for an unlocked call to have started tracing and pushed handlers
-#: (measured: NUTS pushes them within 0.1 s of the call).
+#: Long enough for an unlocked call to have started tracing and pushed handlers:
+#: with the lock removed from either entry point, the stack filled within it
+#: (both tests failed, measured).
 WAIT_S = 1.0
 
 
