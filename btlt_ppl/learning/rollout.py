@@ -306,7 +306,9 @@ def default_workers(policy: str = "random") -> int:
     """The default ``workers`` of :func:`run_localization`: the CPU cores on the CPU backend for ``policy`` "random" or "task_switching", else 1."""
     if jax.default_backend() != "cpu" or policy in ACTIVE_POLICIES:
         return 1
-    return max(1, os.cpu_count() or 1)
+    # The cores this process may run on (a container's share), not the machine's.
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, cores or 1)
 
 
 def _in_chunks(keys, workers: int, static: dict, dynamic: dict):
