@@ -121,6 +121,29 @@ def _unpack_priors(priors) -> tuple[NormalGamma, NormalGamma]:
     return NormalGamma(*fields[:4]), NormalGamma(*fields[4:])
 
 
+def first_argmax(x):
+    """``jnp.argmax(x, axis=-1)``, by one maximum and one minimum of indices: the first maximum, a NaN counting as the maximum.
+
+    The same index as ``jnp.argmax`` (NumPy's rule), from two plain
+    reductions: XLA lowers ``argmax`` to a reduction over (value, index)
+    pairs, which its CPU backend does not vectorise; on ``[seeds, 14]``
+    the four per-step answers of a rollout cost it 124 ns per agent-step,
+    a fifth of the step.
+    """
+    x = jnp.asarray(x)
+    top = jnp.max(x, axis=-1, keepdims=True)
+    index = jnp.arange(x.shape[-1])
+    return jnp.min(jnp.where((x == top) | jnp.isnan(x), index, x.shape[-1]), axis=-1)
+
+
+def first_argmin(x):
+    """``jnp.argmin(x, axis=-1)`` as :func:`first_argmax` computes ``argmax``: the first minimum, a NaN counting as the minimum."""
+    x = jnp.asarray(x)
+    bottom = jnp.min(x, axis=-1, keepdims=True)
+    index = jnp.arange(x.shape[-1])
+    return jnp.min(jnp.where((x == bottom) | jnp.isnan(x), index, x.shape[-1]), axis=-1)
+
+
 def _kahan_add(total, compensation, value):
     r"""Add :math:`x` to a Kahan sum :math:`(s, c)`, :math:`c` the amount :math:`s` holds beyond the exact sum.
 
@@ -651,10 +674,10 @@ class Localizer:
     def best_task(self, state: LocalizerState, method: str = "btlt"):
         r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`POSTERIOR_METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""
         if method == "mse":
-            return jnp.argmin(state.sq_dist_mse)
+            return first_argmin(state.sq_dist_mse)
         if method not in POSTERIOR_METHODS:
             raise ValueError(f"method must be one of {METHODS}; got {method!r}")
-        return jnp.argmax(self._log_likelihood(state, method) + self.log_prior)
+        return first_argmax(self._log_likelihood(state, method) + self.log_prior)
 
     def is_novel(self, state: LocalizerState):
         """The running novelty test against BTLT's most probable task: ``num_exceed[g] > 0``."""

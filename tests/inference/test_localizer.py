@@ -17,6 +17,7 @@ from btlt_ppl.inference import (
     task_frequency_log_prior,
     task_posterior,
 )
+from btlt_ppl.inference.localizer import first_argmax, first_argmin
 from btlt_ppl.inference.normal_gamma import RewardStats
 
 NUM_TASKS, SHAPE = 4, (3, 2)
@@ -294,6 +295,20 @@ def test_the_task_axis_is_padded_for_vectors_and_cut_away_everywhere():
     assert LOCALIZER.rejections(2, RewardStats(*(x[2] for x in state.stats))).shape == (NUM_TASKS,)
     eight = NormalGamma(*(jnp.concatenate([x, x]) for x in LIBRARY))
     assert Localizer.build(eight, across_library_prior(eight)).rows.shape[2] == 8
+
+
+def test_first_argmax_and_argmin_are_numpys_on_ties_signed_zeros_infinities_and_nans():
+    # NumPy's rule: the first extreme, a NaN counting as the extreme; 2,000
+    # random rows from a small alphabet, so that ties and NaNs are common.
+    rng = np.random.default_rng(0)
+    alphabet = np.array([0.0, -0.0, 1.0, -1.0, 2.5, np.inf, -np.inf, np.nan])
+    for _ in range(200):
+        x = rng.choice(alphabet, size=(10, int(rng.integers(1, 20))), p=[0.2, 0.1, 0.2, 0.2, 0.08, 0.08, 0.08, 0.06])
+        for dtype in (np.float32, np.float64):
+            y = x.astype(dtype)
+            np.testing.assert_array_equal(first_argmax(y), np.argmax(y, axis=-1))
+            np.testing.assert_array_equal(first_argmin(y), np.argmin(y, axis=-1))
+    assert first_argmax(x).dtype == jnp.argmax(x, axis=-1).dtype
 
 
 # --------------------------------------------------------------------------- bad input
