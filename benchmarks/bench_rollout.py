@@ -23,15 +23,23 @@ The rollouts split the seeds over ``workers`` threads (the CPU cores:
 is the final-record rollout on one thread, and ``workers_over_one`` what the
 split adds.
 
-Usage: ``python benchmarks/bench_rollout.py [--seeds N] [--steps T] [--repeats R] [--numpy-steps N] [--x64]``.
+``--out benchmarks/rollout.json --change TEXT`` also writes the result to
+that file, with the ``history`` list of the file before it and one more
+entry: ``TEXT``, the commit, and this run's figures (what the change bought).
+
+Usage: ``python benchmarks/bench_rollout.py [--seeds N] [--steps T] [--repeats R] [--numpy-steps N] [--x64]
+[--out PATH --change TEXT]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import subprocess
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -83,7 +91,11 @@ def main() -> None:
     parser.add_argument("--samples-per-pair", type=int, default=10_000)
     parser.add_argument("--numpy-steps", type=int, default=2000, help="steps of the numpy baseline")
     parser.add_argument("--x64", action="store_true", help="run in float64 (default float32)")
+    parser.add_argument("--out", type=Path, help="also write the JSON here, keeping the file's history")
+    parser.add_argument("--change", help="with --out: what changed since the history's last entry")
     args = parser.parse_args()
+    if (args.out is None) != (args.change is None):
+        parser.error("--out and --change go together")
     jax.config.update("jax_enable_x64", args.x64)
 
     from btlt_ppl.envs.suites import four_corner_suite
@@ -138,7 +150,34 @@ def main() -> None:
     result["speedup_vs_numpy"] = fastest / result["numpy_agent_steps_per_s"]
     result["meets_3e6"] = fastest >= 3e6
     result["meets_1000x_numpy"] = result["speedup_vs_numpy"] >= 1000
+    if args.out is not None:
+        result["history"] = _history(args.out, args.change, result)
+        tmp = args.out.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+        os.replace(tmp, args.out)
     print(json.dumps(result, indent=2))
+
+
+#: The figures a history entry keeps.
+HISTORY_FIGURES = (
+    "pair_agent_steps_per_s",
+    "pair_final_agent_steps_per_s",
+    "pair_final_one_worker_agent_steps_per_s",
+    "transition_agent_steps_per_s",
+    "numpy_agent_steps_per_s",
+    "speedup_vs_numpy",
+)
+
+
+def _history(path: Path, change: str, result: dict) -> list:
+    """The ``history`` of the JSON at ``path`` (empty when there is none) and one more entry for this run."""
+    history = json.loads(path.read_text()).get("history", []) if path.exists() else []
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+    ).stdout.strip()
+    entry = {"change": change, "commit": commit or "unknown"}
+    entry.update({k: round(result[k], 1) for k in HISTORY_FIGURES})
+    return history + [entry]
 
 
 if __name__ == "__main__":
