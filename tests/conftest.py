@@ -61,6 +61,26 @@ SAME_WORKER = {
 }
 
 
+#: XLA's backend optimisation level of the default (not slow) run: level 0
+#: compiles the suite's thousands of programs a quarter faster (cold: 6 min
+#: 32 s against 8 min 55 s on this 2-core machine) and computes the same
+#: IEEE operations, so every property and tolerance holds as at the default
+#: level; only where LLVM would contract a multiply-add can a last bit differ.
+#: ``pytest -m slow`` and the CLI keep XLA's default level, so CI runs both.
+FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
+
+
+def pytest_configure(config):
+    """Compile at :data:`FAST_COMPILE_FLAG` when slow tests are deselected (before JAX starts its backend)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if config.getoption("markexpr") == "not slow" and "xla_backend_optimization_level" not in flags:
+        from jax._src import xla_bridge
+
+        if xla_bridge._backends:  # too late: the flag would not apply
+            return
+        os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
+
+
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: no workers for a run of one file, else xdist's one per core."""

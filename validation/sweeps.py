@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import warnings
 from collections.abc import Callable, Hashable, Sequence
@@ -87,6 +88,9 @@ __all__ = [
 ]
 
 #: Environment of spawned workers: one XLA thread (a worker is one core).
+#: :func:`local_cluster` adds the driver's own ``XLA_FLAGS`` in front, so
+#: that workers compile as the driver does and a chunk's bits do not depend
+#: on where it ran.
 WORKER_ENV = {
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
     "OMP_NUM_THREADS": "1",
@@ -512,8 +516,9 @@ def local_cluster(n_workers: int, env: dict | None = None, **kwargs):
     """A ``LocalCluster`` of ``n_workers`` spawned, single-threaded worker processes on loopback.
 
     Each worker runs under a nanny (which restarts it when it dies) with
-    :data:`WORKER_ENV` plus ``env``; ``kwargs`` go to
-    :class:`distributed.LocalCluster`.
+    :data:`WORKER_ENV` plus ``env``, its ``XLA_FLAGS`` after this process's
+    own (the same compiler settings, hence the same bits as an in-process
+    run); ``kwargs`` go to :class:`distributed.LocalCluster`.
     """
     import dask
     from distributed import LocalCluster
@@ -527,9 +532,14 @@ def local_cluster(n_workers: int, env: dict | None = None, **kwargs):
             processes=True,
             host="127.0.0.1",
             dashboard_address=None,
-            env={**WORKER_ENV, **(env or {})},
+            env={**WORKER_ENV, "XLA_FLAGS": _worker_xla_flags(), **(env or {})},
             **kwargs,
         )
+
+
+def _worker_xla_flags() -> str:
+    """:data:`WORKER_ENV`'s ``XLA_FLAGS`` after this process's own."""
+    return f"{os.environ.get('XLA_FLAGS', '')} {WORKER_ENV['XLA_FLAGS']}".strip()
 
 
 @contextmanager
