@@ -1,4 +1,4 @@
-"""Test configuration: float64, a persistent XLA compilation cache, two workers, shared fixtures.
+"""Test configuration: float64, a persistent XLA compilation cache, fast compiles, two workers, shared fixtures.
 
 ``pytest`` runs the files on one xdist worker per core (``-n auto --dist
 loadfile`` in pyproject.toml): a file's module fixtures are built once, on one
