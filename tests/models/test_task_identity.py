@@ -50,6 +50,13 @@ def stats_of(key_index, reward, num_keys):
     return RewardStats(jnp.asarray(count), jnp.asarray(mean), jnp.asarray(m2))
 
 
+@jax.jit
+def _marginal_log_density(library, key_index, log_prior, reward, task):
+    """NumPyro's log density of the marginal model with ``task`` fixed: one program per shape, not one per operation."""
+    args = (library, key_index, log_prior)
+    return log_density(task_identity_marginal_model, args, {"reward": reward}, {"task": task})[0]
+
+
 @settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**16), num_rewards=st.integers(1, 25))
 def test_each_tasks_log_density_in_numpyro_is_the_closed_form(seed, num_rewards):
@@ -57,12 +64,7 @@ def test_each_tasks_log_density_in_numpyro_is_the_closed_form(seed, num_rewards)
     closed = np.asarray(generative_log_likelihood(library, stats_of(key_index, reward, 4)))
     log_prior = jnp.log(jnp.array([0.2, 0.3, 0.5]))
     for task in range(3):
-        got, _ = log_density(
-            task_identity_marginal_model,
-            (library, jnp.asarray(key_index), log_prior),
-            {"reward": jnp.asarray(reward)},
-            {"task": jnp.asarray(task)},
-        )
+        got = _marginal_log_density(library, jnp.asarray(key_index), log_prior, jnp.asarray(reward), jnp.asarray(task))
         np.testing.assert_allclose(got, closed[task] + log_prior[task], rtol=TOL, atol=TOL)
 
 
