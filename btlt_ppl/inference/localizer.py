@@ -121,6 +121,13 @@ def _unpack_priors(priors) -> tuple[NormalGamma, NormalGamma]:
     return NormalGamma(*fields[:4]), NormalGamma(*fields[4:])
 
 
+def _first_extreme(x, extreme):
+    """The index of the first ``extreme(x)`` over the last axis, a NaN counting as the extreme (NumPy's rule)."""
+    x = jnp.asarray(x)
+    hit = (x == extreme(x, axis=-1, keepdims=True)) | jnp.isnan(x)
+    return jnp.min(jnp.where(hit, jnp.arange(x.shape[-1]), x.shape[-1]), axis=-1)
+
+
 def first_argmax(x):
     """``jnp.argmax(x, axis=-1)``, by one maximum and one minimum of indices: the first maximum, a NaN counting as the maximum.
 
@@ -130,18 +137,12 @@ def first_argmax(x):
     the four per-step answers of a rollout cost it 124 ns per agent-step,
     a fifth of the step.
     """
-    x = jnp.asarray(x)
-    top = jnp.max(x, axis=-1, keepdims=True)
-    index = jnp.arange(x.shape[-1])
-    return jnp.min(jnp.where((x == top) | jnp.isnan(x), index, x.shape[-1]), axis=-1)
+    return _first_extreme(x, jnp.max)
 
 
 def first_argmin(x):
     """``jnp.argmin(x, axis=-1)`` as :func:`first_argmax` computes ``argmax``: the first minimum, a NaN counting as the minimum."""
-    x = jnp.asarray(x)
-    bottom = jnp.min(x, axis=-1, keepdims=True)
-    index = jnp.arange(x.shape[-1])
-    return jnp.min(jnp.where((x == bottom) | jnp.isnan(x), index, x.shape[-1]), axis=-1)
+    return _first_extreme(x, jnp.min)
 
 
 def _kahan_add(total, compensation, value):
