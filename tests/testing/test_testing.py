@@ -97,13 +97,22 @@ def test_matches_mcmc_reads_arrays_mappings_datasets_and_datatrees_alike():
     np.testing.assert_array_equal(mcmc_z_test(0.0, posterior["mu"]).z, only_mu.z)
 
 
-@pytest.mark.parametrize("rate", [RATE, 1e-3])
-def test_matches_mcmc_rejects_calibrated_draws_at_the_declared_rate(rate):
-    # 20,000 quantities of two AR(1) chains of 500 draws, ESS about 115: the short
-    # chains whose noisy MCSE made a normal reference fail 2 times too often at 1e-3.
+@pytest.fixture(scope="module")
+def calibrated_test():
+    """The z-test of 20,000 quantities of two AR(1) chains of 500 draws, ESS about 115, against their true mean.
+
+    The short chains whose noisy MCSE made a normal reference fail 2 times
+    too often at 1e-3. ``alpha`` sets only the test's level, not its
+    p-values, so one test serves every rate.
+    """
     num = 20_000
-    draws = _ar1_chains(np.random.default_rng(3), (2, 500, num))
-    result = mcmc_z_test(np.zeros(num), draws, alpha=rate)
+    return mcmc_z_test(np.zeros(num), _ar1_chains(np.random.default_rng(3), (2, 500, num)))
+
+
+@pytest.mark.parametrize("rate", [RATE, 1e-3])
+def test_matches_mcmc_rejects_calibrated_draws_at_the_declared_rate(calibrated_test, rate):
+    result = calibrated_test
+    num = result.p_value.size
     rejected = int(np.sum(result.p_value < rate))
     low, high = _rate_bound(num, rate)
     assert low <= rejected <= high, f"{rejected} of {num} rejected, expected {num * rate}"
