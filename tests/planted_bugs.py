@@ -87,6 +87,12 @@ BUGS = (
         "            large_shapes=True,",
     ),
     Bug(
+        "best_task_takes_the_last_of_tied_extremes",
+        "btlt_ppl/inference/localizer.py",
+        "    return jnp.min(jnp.where(hit, jnp.arange(x.shape[-1]), x.shape[-1]), axis=-1)",
+        "    return jnp.max(jnp.where(hit, jnp.arange(x.shape[-1]), -1), axis=-1)",
+    ),
+    Bug(
         "novel_predictive_without_prior_spread",
         "btlt_ppl/inference/likelihoods.py",
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
