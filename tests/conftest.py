@@ -81,6 +81,12 @@ def pytest_configure(config):
         os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
 
 
+def pytest_report_header(config):
+    """Say which XLA backend level this run compiles at (``tests/test_compile_levels.py`` reads it)."""
+    fast = FAST_COMPILE_FLAG in os.environ.get("XLA_FLAGS", "")
+    return f"XLA backend optimisation level: {'0 (FAST_COMPILE_FLAG)' if fast else 'default'}"
+
+
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: no workers for a run of one file, else xdist's one per core."""

@@ -10,6 +10,7 @@ hold at XLA's default level. Here they run at that level, in a fresh process.
 """
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -31,9 +32,11 @@ CODEGEN_SENSITIVE = (
 
 @pytest.mark.slow
 def test_codegen_sensitive_tests_pass_at_xlas_default_level():
-    # ``-m ""`` selects every test and keeps conftest from lowering the level.
-    env = {**os.environ, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", "")}
-    command = [sys.executable, "-m", "pytest", "-m", "", "-n", "0", "-q", "-p", "no:cacheprovider", *CODEGEN_SENSITIVE]
-    result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
+    # ``-m ""`` selects every test and keeps conftest from lowering the level;
+    # the run's header (conftest's pytest_report_header) must say so.
+    flags = re.sub(r"--xla_backend_optimization_level=\S+", "", os.environ.get("XLA_FLAGS", "")).strip()
+    command = [sys.executable, "-m", "pytest", "-m", "", "-n", "0", "-p", "no:cacheprovider", *CODEGEN_SENSITIVE]
+    result = subprocess.run(command, cwd=ROOT, env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True)
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
-    assert " passed" in result.stdout and "deselected" not in result.stdout.splitlines()[-1]
+    assert "XLA backend optimisation level: default" in result.stdout, result.stdout[:2000]
+    assert re.search(r"\b\d+ passed\b", result.stdout) and "skipped" not in result.stdout.splitlines()[-1], result.stdout[-2000:]
