@@ -306,8 +306,8 @@ def test_first_argmax_and_argmin_are_numpys_on_ties_signed_zeros_infinities_and_
         x = rng.choice(alphabet, size=(10, int(rng.integers(1, 20))), p=[0.2, 0.1, 0.2, 0.2, 0.08, 0.08, 0.08, 0.06])
         for dtype in (np.float32, np.float64):
             y = x.astype(dtype)
-            np.testing.assert_array_equal(first_argmax(y), np.argmax(y, axis=-1))
-            np.testing.assert_array_equal(first_argmin(y), np.argmin(y, axis=-1))
+            np.testing.assert_array_equal(jax.jit(first_argmax)(y), np.argmax(y, axis=-1))
+            np.testing.assert_array_equal(jax.jit(first_argmin)(y), np.argmin(y, axis=-1))
     assert first_argmax(x).dtype == jnp.argmax(x, axis=-1).dtype
 
 
