@@ -76,7 +76,7 @@ def pytest_configure(config):
     if config.getoption("markexpr") == "not slow" and "xla_backend_optimization_level" not in flags:
         from jax._src import xla_bridge
 
-        if xla_bridge._backends:  # too late: the flag would not apply
+        if xla_bridge.backends_are_initialized():  # too late: the flag would not apply
             return
         os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
 
