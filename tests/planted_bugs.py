@@ -33,6 +33,7 @@ TESTS = tuple(
         "test_normal_gamma.py",
         "test_localize.py",
         "test_localizer.py",
+        "test_localizer_cost.py",
         "test_novelty_methods.py",
         "test_rollout.py",
         "test_evidence_direction.py",
@@ -91,6 +92,12 @@ BUGS = (
         "btlt_ppl/inference/localizer.py",
         "    return jnp.min(jnp.where(hit, jnp.arange(x.shape[-1]), x.shape[-1]), axis=-1)",
         "    return jnp.max(jnp.where(hit, jnp.arange(x.shape[-1]), -1), axis=-1)",
+    ),
+    Bug(
+        "posterior_reads_the_rounded_sums",
+        "btlt_ppl/inference/localizer.py",
+        "        return _offsets(total, compensation, extreme) if self.compensated else total",
+        "        return total",
     ),
     Bug(
         "novel_predictive_without_prior_spread",

@@ -56,7 +56,6 @@ from btlt_ppl.inference.task_posterior import (
     check_log_prior,
     check_prior_novel,
     log_task_posterior,
-    task_posterior,
     with_novel_prior,
 )
 
@@ -163,6 +162,23 @@ def _kahan_add(total, compensation, value):
     return new_total, (new_total - total) - addend
 
 
+def _offsets(total, compensation, extreme=jnp.max):
+    r"""Kahan sums :math:`(s_i, c_i)` as offsets from their maximum: :math:`(s_i - m) - c_i`, :math:`m = \max_j s_j`.
+
+    The exact sum is :math:`S_i = s_i - c_i` to within Kahan's small second
+    term, and :math:`s_i - m` is exact for every :math:`s_i` within a factor of
+    2 of :math:`m` (Sterbenz's lemma), which holds for every task whose
+    posterior is not negligible. So the offsets :math:`S_i - m`, all that a
+    posterior or an argmax needs, carry the sums' low parts: in float32 they
+    stay within about :math:`\epsilon |S_i - m|` of the exact offsets, where
+    :math:`s_i` alone is half an ulp of :math:`|S_i|` off (0.031 nats at
+    :math:`|S| = 10^6`). A distance, whose smallest entries matter, is
+    anchored at its minimum instead (``extreme=jnp.min``).
+    """
+    anchor = jax.lax.stop_gradient(extreme(total, axis=-1, keepdims=True))
+    return (total - anchor) - compensation
+
+
 class RunningCompensation(NamedTuple):
     r"""Kahan compensation of the localizer's floating-point running sums, each shaped like its sum.
 
@@ -215,7 +231,11 @@ class Localizer:
     ``compensated=True`` (the default below float64) each sum is a Kahan sum
     of the differences :math:`t_{\mathrm{new}} - t_{\mathrm{old}}`, so the
     error of the accumulation stays :math:`2\epsilon|S| + O(N\epsilon^2)\sum|x|`
-    instead of growing with the number of updates :math:`N`.
+    instead of growing with the number of updates :math:`N`. The posteriors,
+    :meth:`best_task` and :meth:`distance_offsets` then read each sum with its
+    low part, as an offset from the largest (:func:`_offsets`): a float32 sum
+    of :math:`10^6` rewards is itself only good to half an ulp of :math:`|S|`
+    (0.031 nats at :math:`10^6`), its offsets to about :math:`10^{-4}` nats.
 
     Multiplicity corrections (``correction`` of :meth:`build`): the running
     count needs one fixed level, so ``"bonferroni"`` and ``"holm"`` count
@@ -659,23 +679,45 @@ class Localizer:
             compensation=jax.tree.map(jnp.zeros_like, state.compensation),
         )
 
+    def _exact(self, total, compensation, extreme=jnp.max):
+        """A sum as its posterior or argmax reads it: :func:`_offsets` when compensated, else ``total``."""
+        return _offsets(total, compensation, extreme) if self.compensated else total
+
     def _log_likelihood(self, state: LocalizerState, method: str):
         if method not in POSTERIOR_METHODS:
             raise ValueError(f"method must be one of {POSTERIOR_METHODS}; got {method!r}")
-        return {
-            "btlt": state.log_lik_btlt,
-            "trivial_bayes": state.log_lik_trivial,
-            "generative": state.log_lik_generative,
-        }[method]
+        comp = state.compensation
+        return self._exact(*{
+            "btlt": (state.log_lik_btlt, comp.btlt),
+            "trivial_bayes": (state.log_lik_trivial, comp.trivial),
+            "generative": (state.log_lik_generative, comp.generative),
+        }[method])
+
+    def log_posterior(self, state: LocalizerState, method: str = "btlt"):
+        r""":math:`\log P(T_i \mid \mathrm{data})` by ``"btlt"``, ``"trivial_bayes"`` or ``"generative"``, ``[n_tasks]``.
+
+        A compensated localizer (float32 by default) reads its Kahan sums
+        as offsets from their maximum, low parts included (:func:`_offsets`),
+        so its posterior stays accurate after millions of rewards, where the
+        sums themselves hold only float32's half-ulp of :math:`|S|` (0.031
+        nats at :math:`10^6`; ``benchmarks/bench_drift.py``).
+        """
+        return log_task_posterior(self._log_likelihood(state, method), self.log_prior)
 
     def posterior(self, state: LocalizerState, method: str = "btlt"):
-        r""":math:`P(T_i \mid \mathrm{data})` by ``"btlt"``, ``"trivial_bayes"`` or ``"generative"``, ``[n_tasks]``."""
-        return task_posterior(self._log_likelihood(state, method), self.log_prior)
+        r""":math:`P(T_i \mid \mathrm{data})`, ``exp`` of :meth:`log_posterior`, ``[n_tasks]``."""
+        return jnp.exp(self.log_posterior(state, method))
+
+    def distance_offsets(self, state: LocalizerState):
+        r"""MSE's distances less their minimum, :math:`d_i - \min_j d_j`, ``[n_tasks]`` (Kahan low parts included when compensated)."""
+        if self.compensated:
+            return _offsets(state.sq_dist_mse, state.compensation.sq_dist, jnp.min)
+        return state.sq_dist_mse - jnp.min(state.sq_dist_mse)
 
     def best_task(self, state: LocalizerState, method: str = "btlt"):
         r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`POSTERIOR_METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""
         if method == "mse":
-            return first_argmin(state.sq_dist_mse)
+            return first_argmin(self._exact(state.sq_dist_mse, state.compensation.sq_dist, jnp.min))
         if method not in POSTERIOR_METHODS:
             raise ValueError(f"method must be one of {METHODS}; got {method!r}")
         return first_argmax(self._log_likelihood(state, method) + self.log_prior)
@@ -705,8 +747,13 @@ class Localizer:
 
     def novelty_posterior(self, state: LocalizerState):
         r"""``[n_tasks + 1]`` :math:`P(T_i \mid \mathrm{data})`: BTLT's library tasks and :math:`T_{n+1}` last (:func:`novelty_posterior`)."""
+        return jnp.exp(self.log_novelty_posterior(state))
+
+    def log_novelty_posterior(self, state: LocalizerState):
+        r"""The log of :meth:`novelty_posterior`, read from the sums as :meth:`log_posterior` reads them, ``[n_tasks + 1]``."""
         log_lik = jnp.append(state.log_lik_btlt, state.log_lik_novel)
-        return task_posterior(log_lik, self.log_prior_novel)
+        comp = jnp.append(state.compensation.btlt, state.compensation.novel)
+        return log_task_posterior(self._exact(log_lik, comp), self.log_prior_novel)
 
     def prob_novel(self, state: LocalizerState):
         r""":math:`P(T_{n+1} \mid \mathrm{data})`, the Bayesian probability that the target is novel."""

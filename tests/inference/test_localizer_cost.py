@@ -9,6 +9,7 @@ import pytest
 
 from btlt_ppl import NormalGamma
 from btlt_ppl.inference import Localizer, across_library_prior
+from btlt_ppl.inference.task_posterior import log_task_posterior
 
 # More keys than any other size, so a [keys]- or [keys, tasks]-sized value is
 # recognised by its size alone.
@@ -154,6 +155,57 @@ def test_plain_float32_sums_drift_past_that_bound(drift):
     exact = np.asarray(reference.log_lik_btlt)
     error = np.abs(np.asarray(states[False].log_lik_btlt, np.float64) - exact)
     assert np.any(error > 8 * 2.0**-24 * np.abs(exact))
+
+
+@pytest.fixture(scope="module")
+def close_drift():
+    """8 tasks equal to task 0 but at one key in twenty, after 20,000 float32 updates, and the float64 recompute."""
+    num_tasks = 8
+    base = make_library(jnp.float64, num_tasks)
+    differs = np.random.default_rng(1).random((num_tasks, NUM_KEYS)) < 0.05
+    library32 = NormalGamma(*(jnp.asarray(np.where(differs, x, x[:1]), jnp.float32) for x in base))
+    library64 = NormalGamma(*(x.astype(jnp.float64) for x in library32))
+    localizer32 = Localizer.build(library32, across_library_prior(library32))
+    localizer64 = Localizer.build(library64, across_library_prior(library64))
+    key_pair, key_reward = jax.random.split(jax.random.key(7))
+    pairs = jax.random.randint(key_pair, (20_000,), 0, NUM_KEYS)
+    rewards = jax.random.normal(key_reward, (20_000,), jnp.float32)
+    state = run_updates(localizer32, pairs, rewards)
+    stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), state.stats)
+    return localizer32, state, localizer64, localizer64.recompute(localizer64.init()._replace(stats=stats64))
+
+
+READINGS = (("btlt", "log_lik_btlt"), ("trivial_bayes", "log_lik_trivial"), ("generative", "log_lik_generative"))
+
+
+def test_compensated_posteriors_are_far_closer_than_the_rounded_sums_allow(close_drift):
+    # The sums reach |S| = 1.4e4-6.6e4 while the tasks' log-likelihoods
+    # spread over 1.4e3-4.4e3 nats. A posterior read from the rounded sums is
+    # off by up to half their ulp, 2**-24 |S|. Read as offsets from the
+    # maximum with the Kahan low parts, only the float32 evaluation of the
+    # terms remains, of order eps x (the spread); it must stay below a
+    # quarter of that half-ulp (measured: at most a tenth).
+    localizer32, state, localizer64, exact = close_drift
+    for method, field in READINGS:
+        reference = np.asarray(log_task_posterior(getattr(exact, field), localizer64.log_prior))
+        read = np.asarray(localizer32.log_posterior(state, method), np.float64)
+        bound = 2.0**-26 * np.max(np.abs(np.asarray(getattr(exact, field))))
+        assert np.max(np.abs(read - reference)) <= bound, method
+    # MSE's distances do not grow with the rewards (|d| ~ 1e2 here, no wider
+    # than their spread), so the same premise does not hold for them; their
+    # offsets are checked where it does, in benchmarks/bench_drift.py.
+
+
+def test_posteriors_of_the_rounded_sums_exceed_that_bound(close_drift):
+    # The planted reading: the compensated run's sums without their low parts.
+    localizer32, state, localizer64, exact = close_drift
+    exceeds = []
+    for method, field in READINGS:
+        reference = np.asarray(log_task_posterior(getattr(exact, field), localizer64.log_prior))
+        rounded = np.asarray(log_task_posterior(getattr(state, field), localizer32.log_prior), np.float64)
+        bound = 2.0**-26 * np.max(np.abs(np.asarray(getattr(exact, field))))
+        exceeds.append(np.max(np.abs(rounded - reference)) > bound)
+    assert all(exceeds), exceeds
 
 
 def test_float64_compensation_stays_zero(localizer64):

@@ -1,0 +1,147 @@
+"""float32 anytime sums and posteriors after many updates, against a float64 recompute of the same statistics.
+
+Issue 19's check at full scale: 100 tasks x 100,000 keys, 10^6 updates at
+random keys with N(0, 1) rewards, for two libraries (``random``: independent
+random tasks, far apart; ``close``: tasks that differ at one key in a
+thousand, all near the best), in float32 with the Kahan compensation (the
+default) and without. The reference is the float64 ``recompute`` of the
+float32 run's own statistics, over the float32 library's numbers in float64,
+so it measures only the accumulation and evaluation in float32.
+
+For each method it reports the largest error over tasks of
+
+- the running sum itself (``log_lik_*``, ``sq_dist_mse``), which float32 can
+  hold only to half an ulp of ``|S|``;
+- what the localizer's answers read: the log posterior
+  (``Localizer.posterior``, from the sums' offsets with their Kahan low parts)
+  and, for MSE, the distances' offsets from their minimum;
+- the same log posterior from the rounded sums alone (the reading before
+  ``_offsets``), beside it;
+
+both over every task and over the tasks within ``NEAR`` nats of the best.
+
+Writes ``drift.json`` next to this script (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from common import random_library  # noqa: E402
+
+from btlt_ppl import NormalGamma  # noqa: E402
+from btlt_ppl.inference import Localizer, across_library_prior  # noqa: E402
+from btlt_ppl.inference.task_posterior import log_task_posterior  # noqa: E402
+
+#: The width, in nats (or in squared distance for MSE), of "near the best".
+NEAR = 1_000.0
+METHODS = {"btlt": "log_lik_btlt", "trivial_bayes": "log_lik_trivial", "generative": "log_lik_generative"}
+
+
+@jax.jit
+def run(localizer, pairs, rewards):
+    def body(state, x):
+        return localizer.update(state, *x), None
+
+    return jax.lax.scan(body, localizer.init(), (pairs, rewards))[0]
+
+
+def log_posteriors(localizer, state):
+    """Each method's log posterior as the localizer reads it, and from the rounded sums alone; MSE's offsets from the minimum."""
+    read = {m: localizer.log_posterior(state, m) for m in METHODS}
+    rounded = {m: log_task_posterior(getattr(state, f), localizer.log_prior) for m, f in METHODS.items()}
+    novel = jnp.append(state.log_lik_btlt, state.log_lik_novel)
+    read["novel"] = localizer.log_novelty_posterior(state)
+    rounded["novel"] = log_task_posterior(novel, localizer.log_prior_novel)
+    read["mse"] = localizer.distance_offsets(state)
+    rounded["mse"] = state.sq_dist_mse - jnp.min(state.sq_dist_mse)
+    return read, rounded
+
+
+def close_library(num_tasks: int, num_keys: int, seed: int = 0) -> NormalGamma:
+    """Tasks that all equal task 0 of :func:`random_library` but at about one key in a thousand, float32.
+
+    Their log-likelihoods stay within a few hundred nats of each other, so every
+    task is near the best and the posterior turns on the sums' last digits.
+    """
+    base = random_library(num_tasks, num_keys, jnp.float64, seed)
+    differs = np.random.default_rng(seed + 1).random((num_tasks, num_keys)) < 1e-3
+    return NormalGamma(*(jnp.asarray(np.where(differs, x, x[:1]), jnp.float32) for x in base))
+
+
+def measure(library32: NormalGamma, pairs, rewards) -> dict:
+    """Errors of the float32 sums and readings, compensated and plain, against the float64 recompute."""
+    library64 = NormalGamma(*(x.astype(jnp.float64) for x in library32))
+    localizer64 = Localizer.build(library64, across_library_prior(library64))
+    result = {}
+    for compensated in (True, False):
+        localizer32 = Localizer.build(library32, across_library_prior(library32), compensated=compensated)
+        start = time.perf_counter()
+        state = jax.block_until_ready(run(localizer32, pairs, rewards))
+        seconds = time.perf_counter() - start
+        stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), state.stats)
+        exact = localizer64.recompute(localizer64.init()._replace(stats=stats64))
+        recomputed32 = localizer32.recompute(state)
+        read, rounded = log_posteriors(localizer32, state)
+        reference, _ = log_posteriors(localizer64, exact)
+        rows = {}
+        for method, field in {**METHODS, "novel": "log_lik_novel", "mse": "sq_dist_mse"}.items():
+            exact_sum = np.asarray(getattr(exact, field))
+            ref = np.asarray(reference[method])
+            # The tasks within NEAR nats of the best (of the smallest distance for MSE): those an answer can turn on.
+            near = np.abs(ref) <= NEAR
+
+            def error(x, ref, mask=None):
+                diff = np.abs(np.asarray(x, np.float64) - np.asarray(ref))
+                return float(np.max(diff if mask is None else diff[mask]))
+
+            rows[method] = {
+                "largest_abs_sum": float(np.max(np.abs(exact_sum))),
+                "sum_error": error(getattr(state, field), exact_sum),
+                "sum_error_float32_recompute": error(getattr(recomputed32, field), exact_sum),
+                "tasks_near_best": int(near.sum()),
+                "read_error_near_best": error(read[method], ref, near),
+                "rounded_read_error_near_best": error(rounded[method], ref, near),
+                "read_error": error(read[method], ref),
+                "rounded_read_error": error(rounded[method], ref),
+            }
+        result["compensated" if compensated else "plain"] = {"seconds_with_compiling": seconds, "methods": rows}
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", type=int, default=100)
+    parser.add_argument("--keys", type=int, default=100_000)
+    parser.add_argument("--updates", type=int, default=1_000_000)
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
+    args = parser.parse_args()
+    key_pair, key_reward = jax.random.split(jax.random.key(0))
+    pairs = jax.random.randint(key_pair, (args.updates,), 0, args.keys)
+    rewards = jax.random.normal(key_reward, (args.updates,), jnp.float32)
+    result = {"benchmark": "drift", "num_tasks": args.tasks, "num_keys": args.keys, "updates": args.updates}
+    result["libraries"] = {
+        "random": measure(random_library(args.tasks, args.keys, jnp.float32), pairs, rewards),
+        "close": measure(close_library(args.tasks, args.keys), pairs, rewards),
+    }
+    result.update(device=str(jax.devices()[0]), machine=platform.machine(), jax=jax.__version__)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "drift.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    tmp.replace(path)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
