@@ -98,7 +98,7 @@ def sbc_node(sizes: dict, seed: int):
     exact = Tracker.build(library, h, num_runs=steps)
     cases = {
         "exact": exact,
-        "h_times_4": exact.replace(switch_prob=jnp.asarray(4 * h)),
+        "h_times_4": exact.replace(switch_prob=jnp.asarray(4 * h, exact.switch_prob.dtype)),
         "no_novel_task": Tracker.build(library, h, num_runs=0),
     }
     sim_keys = jax.random.split(jax.random.fold_in(key, 1), sizes["sbc_sims"])
