@@ -46,6 +46,7 @@ Multiple Goal Markov Decision Processes", ICMLA 2004, section 4 and figure 2.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -323,6 +324,7 @@ class GridWorld:
             check_positive("goal_std", params.goal_std)
         return params
 
+    @partial(jax.jit, static_argnums=0)
     def outcome(self, x, y, heading, action, outcome, params: EnvParams) -> Outcome:
         """Where ``action`` leads from ``(x, y, heading)`` when ``outcome`` (0, 1, 2) happens.
 

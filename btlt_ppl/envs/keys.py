@@ -103,7 +103,12 @@ def key_index(world: GridWorld, reward_key: str, pair, outcome):
     """
     if check_reward_key(reward_key) == "pair":
         return pair
-    canon = jnp.asarray(canonical_outcomes(world).reshape(-1, NUM_OUTCOMES))
+    return _transition_key(pair, outcome, jnp.asarray(canonical_outcomes(world).reshape(-1, NUM_OUTCOMES)))
+
+
+@jax.jit
+def _transition_key(pair, outcome, canon):
+    """:func:`key_index`'s transition key from the world's canonical outcomes, one compiled program per shape."""
     return pair * NUM_OUTCOMES + canon[pair, outcome]
 
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -188,6 +189,7 @@ class LibraryTables(NamedTuple):
     var_mean: jnp.ndarray
 
 
+@jax.jit
 def library_tables(library: NormalGamma) -> LibraryTables:
     theta, tau, alpha, beta = jnp.broadcast_arrays(*library)
     var_reward = variance_mean(library)

@@ -24,6 +24,7 @@ Multiple Goal Markov Decision Processes", ICMLA 2004.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -290,6 +291,12 @@ def posterior(prior: NormalGamma, stats: RewardStats) -> NormalGamma:
         *prior,
         *stats,
     )
+    return _posterior(prior, stats)
+
+
+@jax.jit
+def _posterior(prior: NormalGamma, stats: RewardStats) -> NormalGamma:
+    """:func:`posterior` of checked arguments, one compiled program per shape."""
     theta, tau, alpha, beta = prior
     n, rbar, m2 = stats
     tau_post = tau + n
@@ -333,6 +340,7 @@ def predictive(ng: NormalGamma, num=1) -> dist.StudentT:
     return dist.StudentT(2 * alpha, theta, jnp.sqrt(beta / alpha * (1 / tau + 1 / num)))
 
 
+@jax.jit
 def mean_variance(ng: NormalGamma):
     r"""Posterior variance of the mean, :math:`\mathrm{Var}[M] = \beta / (\tau(\alpha - 1))`.
 
@@ -342,6 +350,7 @@ def mean_variance(ng: NormalGamma):
     return jnp.where(alpha > 1, beta / (tau * jnp.where(alpha > 1, alpha - 1, 1)), jnp.inf)
 
 
+@jax.jit
 def variance_mean(ng: NormalGamma):
     r"""Posterior mean of the reward variance, :math:`E[\sigma^2] = E[1/\lambda] = \beta / (\alpha - 1)`.
 
@@ -386,7 +395,12 @@ def log_gamma_half_ratio(a, *, series_only: bool = False):
     log-gamma branch, which an elementwise choice computes everywhere (two
     log-gamma calls per element, about a seventh of a localization step).
     """
-    a = jnp.asarray(a, dtype=_float_dtype(a))
+    return _log_gamma_half_ratio(jnp.asarray(a, dtype=_float_dtype(a)), series_only)
+
+
+@partial(jax.jit, static_argnums=1)
+def _log_gamma_half_ratio(a, series_only):
+    """:func:`log_gamma_half_ratio` of a float array, one compiled program per shape (not one per operation when eager)."""
     large = jnp.maximum(a, SERIES_FROM)
     inv = 1 / large
     inv2 = inv * inv

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax.scipy.special import betainc
 from jax.scipy.stats import norm
@@ -118,7 +119,12 @@ def critical_z(confidence, num_comparisons=1):
     Written through the lower tail, :math:`-\Phi^{-1}((1-c)/(2m))`, because
     :math:`1 - (1-c)/(2m)` rounds away the level when :math:`m` is large.
     """
-    level = 1 - jnp.asarray(confidence, dtype=jnp.result_type(float))
+    return _critical_z(1 - jnp.asarray(confidence, dtype=jnp.result_type(float)), num_comparisons)
+
+
+@jax.jit
+def _critical_z(level, num_comparisons):
+    """:func:`critical_z` of the level :math:`1 - c`, one compiled program per shape (``norm.ppf`` is dozens of operations)."""
     return -norm.ppf(level / (2 * jnp.maximum(num_comparisons, 1)))
 
 

@@ -92,6 +92,13 @@ def log_task_posterior(log_likelihood, log_prior=None):
     log_joint = jnp.asarray(log_likelihood)
     if log_prior is not None:
         check_log_prior(log_prior, log_joint.shape[-1])
+    return _log_task_posterior(log_joint, log_prior)
+
+
+@jax.jit
+def _log_task_posterior(log_joint, log_prior):
+    """:func:`log_task_posterior` of checked arguments, one compiled program per shape."""
+    if log_prior is not None:
         log_joint = log_joint + log_prior
     # Shifting by the maximum first keeps log(number of near-ties) from being
     # rounded away when the log-likelihoods are huge (-1e300 + log 2 == -1e300).
