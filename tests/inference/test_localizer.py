@@ -19,6 +19,7 @@ from btlt_ppl.inference import (
 )
 from btlt_ppl.inference.localizer import first_argmax, first_argmin
 from btlt_ppl.inference.normal_gamma import RewardStats
+from btlt_ppl.inference.task_posterior import log_task_posterior
 
 NUM_TASKS, SHAPE = 4, (3, 2)
 NUM_PAIRS = 6
@@ -251,6 +252,26 @@ def test_update_vmaps_over_seeds_like_one_agent_at_a_time():
         single = run(LOCALIZER, UPDATE, pairs[seed], rewards[seed])
         np.testing.assert_allclose(batched.log_lik_btlt[seed], single.log_lik_btlt, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(batched.num_exceed[seed], single.num_exceed)
+
+
+def test_the_readings_of_a_float64_localizer_are_its_sums_as_they_are():
+    # Not compensated (float64), the posteriors read the running sums
+    # unchanged: log_posterior is log_task_posterior of the sum bit for bit,
+    # posterior its exp, and distance_offsets the distances less their
+    # minimum, whose argmin is MSE's best task.
+    rng = np.random.default_rng(11)
+    state = run(LOCALIZER, UPDATE, rng.integers(0, NUM_PAIRS, 30).astype(np.int32), rng.normal(0, 2, 30))
+    for method, field in (("btlt", "log_lik_btlt"), ("trivial_bayes", "log_lik_trivial"),
+                          ("generative", "log_lik_generative")):
+        log_post = LOCALIZER.log_posterior(state, method)
+        np.testing.assert_array_equal(log_post, log_task_posterior(getattr(state, field), LOCALIZER.log_prior))
+        np.testing.assert_array_equal(LOCALIZER.posterior(state, method), jnp.exp(log_post))
+    joint = np.append(state.log_lik_btlt, state.log_lik_novel)
+    np.testing.assert_array_equal(LOCALIZER.log_novelty_posterior(state),
+                                  log_task_posterior(joint, LOCALIZER.log_prior_novel))
+    offsets = LOCALIZER.distance_offsets(state)
+    np.testing.assert_array_equal(offsets, state.sq_dist_mse - np.min(state.sq_dist_mse))
+    assert int(np.argmin(offsets)) == int(LOCALIZER.best_task(state, "mse"))
 
 
 def test_the_localizer_respects_float32():
