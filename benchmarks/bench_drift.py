@@ -42,18 +42,11 @@ from common import random_library  # noqa: E402
 from btlt_ppl import NormalGamma  # noqa: E402
 from btlt_ppl.inference import Localizer, across_library_prior  # noqa: E402
 from btlt_ppl.inference.task_posterior import log_task_posterior  # noqa: E402
+from btlt_ppl.learning.rollout import replay_state  # noqa: E402
 
 #: The width, in nats (or in squared distance for MSE), of "near the best".
 NEAR = 1_000.0
 METHODS = {"btlt": "log_lik_btlt", "trivial_bayes": "log_lik_trivial", "generative": "log_lik_generative"}
-
-
-@jax.jit
-def run(localizer, pairs, rewards):
-    def body(state, x):
-        return localizer.update(state, *x), None
-
-    return jax.lax.scan(body, localizer.init(), (pairs, rewards))[0]
 
 
 def log_posteriors(localizer, state):
@@ -87,7 +80,7 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
     for compensated in (True, False):
         localizer32 = Localizer.build(library32, across_library_prior(library32), compensated=compensated)
         start = time.perf_counter()
-        state = jax.block_until_ready(run(localizer32, pairs, rewards))
+        state = jax.block_until_ready(replay_state(localizer32, pairs, rewards))
         seconds = time.perf_counter() - start
         stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), state.stats)
         exact = localizer64.recompute(localizer64.init()._replace(stats=stats64))

@@ -752,8 +752,9 @@ class Localizer:
     def log_novelty_posterior(self, state: LocalizerState):
         r"""The log of :meth:`novelty_posterior`, read from the sums as :meth:`log_posterior` reads them, ``[n_tasks + 1]``."""
         log_lik = jnp.append(state.log_lik_btlt, state.log_lik_novel)
-        comp = jnp.append(state.compensation.btlt, state.compensation.novel)
-        return log_task_posterior(self._exact(log_lik, comp), self.log_prior_novel)
+        if self.compensated:
+            log_lik = _offsets(log_lik, jnp.append(state.compensation.btlt, state.compensation.novel))
+        return log_task_posterior(log_lik, self.log_prior_novel)
 
     def prob_novel(self, state: LocalizerState):
         r""":math:`P(T_{n+1} \mid \mathrm{data})`, the Bayesian probability that the target is novel."""

@@ -178,19 +178,29 @@ def close_drift():
 READINGS = (("btlt", "log_lik_btlt"), ("trivial_bayes", "log_lik_trivial"), ("generative", "log_lik_generative"))
 
 
-def test_compensated_posteriors_are_far_closer_than_the_rounded_sums_allow(close_drift):
-    # The sums reach |S| = 1.4e4-6.6e4 while the tasks' log-likelihoods
-    # spread over 1.4e3-4.4e3 nats. A posterior read from the rounded sums is
-    # off by up to half their ulp, 2**-24 |S|. Read as offsets from the
-    # maximum with the Kahan low parts, only the float32 evaluation of the
-    # terms remains, of order eps x (the spread); it must stay below a
-    # quarter of that half-ulp (measured: at most a tenth).
+def posterior_errors(close_drift, read):
+    """Per method: the largest error of ``read(localizer32, state, method, field)`` against the float64 log posterior, and its bound.
+
+    The sums reach |S| = 1.4e4-6.6e4 while the tasks' log-likelihoods spread
+    over 1.4e3-4.4e3 nats. A posterior read from the rounded sums is off by up
+    to half their ulp, 2**-24 |S|. Read as offsets from the maximum with the
+    Kahan low parts, only the float32 evaluation of the terms remains, of
+    order eps x (the spread). The bound is a quarter of that half-ulp,
+    2**-26 |S| (the offsets measured at most a tenth of the half-ulp).
+    """
     localizer32, state, localizer64, exact = close_drift
+    errors = {}
     for method, field in READINGS:
         reference = np.asarray(log_task_posterior(getattr(exact, field), localizer64.log_prior))
-        read = np.asarray(localizer32.log_posterior(state, method), np.float64)
+        got = np.asarray(read(localizer32, state, method, field), np.float64)
         bound = 2.0**-26 * np.max(np.abs(np.asarray(getattr(exact, field))))
-        assert np.max(np.abs(read - reference)) <= bound, method
+        errors[method] = (np.max(np.abs(got - reference)), bound)
+    return errors
+
+
+def test_compensated_posteriors_are_far_closer_than_the_rounded_sums_allow(close_drift):
+    errors = posterior_errors(close_drift, lambda loc, state, method, _: loc.log_posterior(state, method))
+    assert all(error <= bound for error, bound in errors.values()), errors
     # MSE's distances do not grow with the rewards (|d| ~ 1e2 here, no wider
     # than their spread), so the same premise does not hold for them; their
     # offsets are checked where it does, in benchmarks/bench_drift.py.
@@ -198,14 +208,10 @@ def test_compensated_posteriors_are_far_closer_than_the_rounded_sums_allow(close
 
 def test_posteriors_of_the_rounded_sums_exceed_that_bound(close_drift):
     # The planted reading: the compensated run's sums without their low parts.
-    localizer32, state, localizer64, exact = close_drift
-    exceeds = []
-    for method, field in READINGS:
-        reference = np.asarray(log_task_posterior(getattr(exact, field), localizer64.log_prior))
-        rounded = np.asarray(log_task_posterior(getattr(state, field), localizer32.log_prior), np.float64)
-        bound = 2.0**-26 * np.max(np.abs(np.asarray(getattr(exact, field))))
-        exceeds.append(np.max(np.abs(rounded - reference)) > bound)
-    assert all(exceeds), exceeds
+    errors = posterior_errors(
+        close_drift, lambda loc, state, _, field: log_task_posterior(getattr(state, field), loc.log_prior)
+    )
+    assert all(error > bound for error, bound in errors.values()), errors
 
 
 def test_float64_compensation_stays_zero(localizer64):
