@@ -311,6 +311,6 @@ def list_suites() -> None:
     lines.append("| all | | | " + " | ".join(f"~{total[p]:.0f} s" for p in build.PROFILES) + " |")
     typer.echo("\n".join(lines))
     typer.echo(
-        "Estimates: quick from the registry's measured warm quick run (2-core machine); "
-        "tiny and paper are rough scalings of it."
+        "Estimates: quick from the registry's measured warm quick run and paper from its measured cold "
+        "two-lane paper run (2-core machine); tiny is a rough scaling of quick."
     )

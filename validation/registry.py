@@ -56,6 +56,11 @@ class SuiteEntry:
         Measured wall seconds of the suite at the quick profile, seed 0, in a
         ``btlt report`` with a warm persistent compilation cache; ``None`` when
         not measured.
+    paper_seconds : float, optional
+        Measured wall seconds of the suite at the paper profile, seed 0, in a
+        cold two-lane ``btlt report --profile paper`` (so with another suite
+        beside it); ``None`` when not measured, and the paper estimate is
+        then :attr:`quick_seconds` scaled.
     """
 
     name: str
@@ -63,9 +68,10 @@ class SuiteEntry:
     reward_key: bool = False
     runner: bool = False
     quick_seconds: float | None = None
+    paper_seconds: float | None = None
 
     def estimated_seconds(self, profile: str) -> float | None:
-        """:attr:`quick_seconds` scaled to ``profile`` by :data:`PROFILE_SCALE`, or ``None`` when unmeasured.
+        """:attr:`paper_seconds` for the paper profile where measured, else :attr:`quick_seconds` scaled to ``profile`` by :data:`PROFILE_SCALE`; ``None`` when unmeasured.
 
         Raises
         ------
@@ -74,6 +80,8 @@ class SuiteEntry:
         """
         if profile not in PROFILE_SCALE:
             raise ValueError(f"profile must be one of {PROFILES}; got {profile!r}")
+        if profile == "paper" and self.paper_seconds is not None:
+            return self.paper_seconds
         return None if self.quick_seconds is None else self.quick_seconds * PROFILE_SCALE[profile]
 
     def options(self, *, reward_key: str, runner) -> dict:
@@ -88,17 +96,19 @@ class SuiteEntry:
 
 #: The report's suites, in report order. ``quick_seconds``: the warm quick
 #: report on an idle 2-core machine, one suite at a time (`btlt report --lanes 1`), each run alone.
+#: ``paper_seconds``: one cold `btlt report --profile paper` on that machine, idle, two lanes
+#: started longest first (stop 27: 32 min 26 s in all), so each beside another suite.
 SUITES = (
-    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5),
-    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6),
-    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.7),
-    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.2),
-    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.6),
-    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=3.9),
-    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=19.2),
-    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=9.7),
-    SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=28.5),
-    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=22.6),
+    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5, paper_seconds=62.4),
+    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6, paper_seconds=119.5),
+    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.7, paper_seconds=174.7),
+    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.2, paper_seconds=265.4),
+    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.6, paper_seconds=148.3),
+    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=3.9, paper_seconds=62.5),
+    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=19.2, paper_seconds=259.8),
+    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=9.7, paper_seconds=230.8),
+    SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=28.5, paper_seconds=959.1),
+    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=22.6, paper_seconds=1536.3),
 )
 
 

@@ -200,7 +200,13 @@ def _check_lanes(lanes) -> int:
 
 
 def _run_suites(rows, lanes, overall, estimate, progress, compute, build) -> list[SuiteOutcome]:
-    """Compute ``rows`` on ``lanes`` threads in their order, drawing each on one more thread as it finishes.
+    """Compute ``rows`` on ``lanes`` threads, longest first, drawing each on one more thread as it finishes.
+
+    The suites start in decreasing ``estimate`` (seconds; ties keep their
+    order), so the longest is not left to run alone at the end (in
+    registry order the paper profile's tracking suite, 8 minutes there,
+    started last but one and computed its last minutes alone). The
+    outcomes come back in the order of ``rows``.
 
     A suite's figures, paragraph and table are drawn from its saved file on
     one worker thread while suites compute: XLA waits release the GIL, and a
@@ -213,7 +219,8 @@ def _run_suites(rows, lanes, overall, estimate, progress, compute, build) -> lis
     computing = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix="btlt-report-suite")
     drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="btlt-report-figures")
     try:
-        computed = {computing.submit(compute, row): i for i, row in enumerate(rows)}
+        start_order = sorted(range(len(rows)), key=lambda i: -estimate[rows[i].name])
+        computed = {computing.submit(compute, rows[i]): i for i in start_order}
         drawn = {}
         for future in as_completed(computed):
             i = computed[future]
@@ -296,8 +303,8 @@ def build_report(
         Keying of the library of every suite whose ``run`` takes
         ``reward_key`` (:mod:`btlt_ppl.envs.keys`); recorded in ``summary.json``.
     lanes : int, optional
-        How many suites compute at once, each on its own thread, started in
-        registry order (default :data:`COMPUTE_LANES`, at most the number of
+        How many suites compute at once, each on its own thread, started
+        longest first by their estimated seconds (default :data:`COMPUTE_LANES`, at most the number of
         cores; 1 when the sweeps run on Dask). A suite's numbers do not depend
         on it; its wall time, measured while another suite shares the cores,
         does. Ctrl-C stops the report once the suites being computed return.

@@ -125,6 +125,36 @@ def test_tiny_report_of_every_real_suite_has_every_section(tmp_path):
     assert "Settings and versions" in page
 
 
+def test_suites_start_longest_first_and_report_in_registry_order(tmp_path, monkeypatch):
+    # One lane makes the start order the run order; the estimates (seconds)
+    # put the registry's last suite first and its first last.
+    import sys
+
+    from conftest import _fake_suite
+
+    from btlt_ppl.report import build
+    from btlt_ppl.validation.registry import SuiteEntry
+
+    started = []
+    rows = []
+    for name, seconds in (("short", 1.0), ("unmeasured", None), ("long", 30.0)):
+        suite = _fake_suite()
+        run = suite.run
+
+        def recorded(*args, name=name, run=run, **kwargs):
+            started.append(name)
+            return run(*args, **kwargs)
+
+        suite.run = recorded
+        monkeypatch.setitem(sys.modules, f"{name}_suite", suite)
+        rows.append(SuiteEntry(name, f"{name}_suite", quick_seconds=seconds))
+    monkeypatch.setattr(build, "SUITES", tuple(rows))
+    monkeypatch.setattr(build, "UNMEASURED_SECONDS", 5.0)
+    outcomes = report.build_report(tmp_path / "rep", profile="quick", progress=False, lanes=1)
+    assert started == ["long", "unmeasured", "short"]
+    assert [o.name for o in outcomes] == ["short", "unmeasured", "long"]
+
+
 def test_suites_on_two_lanes_report_in_registry_order_with_the_numbers_of_one_lane(tmp_path, monkeypatch):
     # Two suites compute at once by default; the first one is the slower, so it
     # finishes second, yet the outcomes, files and numbers are those of one lane.

@@ -41,11 +41,15 @@ def test_a_module_without_the_contract_is_refused(monkeypatch):
         registry.load(registry.SuiteEntry("partial", "partial_suite"))
 
 
-def test_every_row_carries_a_measured_quick_time_that_scales_by_profile():
+def test_every_row_carries_measured_quick_and_paper_times():
     for row in registry.SUITES:
         assert row.quick_seconds is not None and row.quick_seconds > 0, row.name
+        assert row.paper_seconds is not None and row.paper_seconds > row.quick_seconds, row.name
         assert row.estimated_seconds("quick") == row.quick_seconds
-        assert row.estimated_seconds("paper") == row.quick_seconds * registry.PROFILE_SCALE["paper"]
+        assert row.estimated_seconds("tiny") == row.quick_seconds * registry.PROFILE_SCALE["tiny"]
+        assert row.estimated_seconds("paper") == row.paper_seconds
+    unmeasured = registry.SuiteEntry("x", "x", quick_seconds=2.0)
+    assert unmeasured.estimated_seconds("paper") == 2.0 * registry.PROFILE_SCALE["paper"]
     assert registry.SuiteEntry("x", "x").estimated_seconds("tiny") is None
     with pytest.raises(ValueError, match="profile must be one of"):
         registry.SUITES[0].estimated_seconds("huge")
