@@ -56,11 +56,20 @@ SIZES = {
         "suites": ["four_corner", "single_goal"], "slips": [0.01], "reward_keys": ["transition"],
         "num_tasks": 6, "width": 5, "samples_per_pair": 2000, "num_steps": 1000,
     },
+    # The paper's world and library (10 x 10, 14 tasks, 10,000 samples per
+    # key) at the slip its figures use, under the keying whose rewards the
+    # gain describes exactly, with fig_active's 14 targets x 2 seeds x 3,000
+    # steps per policy. At 3 seeds one case took about 5.5 min here, most of
+    # it replanning for the shifted (novel) targets, whose posterior keeps
+    # moving (info_planned: 92 s for them against 38 s for the library
+    # targets); every slip and both keyings at 5 seeds x 5,000 steps would
+    # take hours. Pass ``slips``, ``reward_keys``, ``num_seeds`` and
+    # ``num_steps`` to ``run`` for a larger grid.
     "paper": {
         **_BASE,
-        "suites": ["four_corner", "single_goal"], "slips": [0.0, 0.01, 0.1], "reward_keys": ["pair", "transition"],
-        "num_tasks": 14, "width": 10, "samples_per_pair": 10_000, "num_steps": 5000,
-        "num_targets": 14, "num_seeds": 5,
+        "suites": ["four_corner", "single_goal"], "slips": [0.01], "reward_keys": ["transition"],
+        "num_tasks": 14, "width": 10, "samples_per_pair": 10_000, "num_steps": 3000,
+        "num_targets": 14, "num_seeds": 2,
     },
 }
 
