@@ -15,7 +15,8 @@ Issue 19, in the same run: the pair-keyed rollout with ``record="final"``
 beside the full record, and a plain per-step numpy loop: one agent on the
 exact outcome model of the same task (:func:`~btlt_ppl.envs.exact.reward_outcomes`),
 Welford statistics, and BTLT recomputed over every visited pair after each
-step, as a reader would first write it. ``speedup_vs_numpy`` divides the
+step, as a reader would first write it, timed before the rollouts and,
+like them, the best of ``--repeats`` calls. ``speedup_vs_numpy`` divides the
 fastest rollout's agent-steps/s by the numpy loop's.
 
 The rollouts split the seeds over ``workers`` threads (the CPU cores:
@@ -114,10 +115,17 @@ def main() -> None:
     from btlt_ppl.learning.rollout import default_workers
 
     result["workers"] = default_workers()
+    # The numpy loop first, the best of ``repeats`` like the rollouts: timed
+    # once after them, it ran at 2.6-2.8k steps/s against 4.4-5.2k alone in a
+    # fresh process (stop 27), slowed by what the rollouts leave running, so
+    # the ratio came out 1.9 times too high.
+    libraries = {"pair": build_library(suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key="pair")}
+    numpy_speed = max(
+        numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps) for _ in range(args.repeats)
+    )
     # The last run is the fastest configuration on one thread: what the
     # seeds-over-threads split adds.
     runs = (("pair", "full", None), ("pair", "final", None), ("transition", "full", None), ("pair", "final", 1))
-    libraries = {}
     for reward_key, record, workers in runs:
         if reward_key not in libraries:
             libraries[reward_key] = build_library(
@@ -146,7 +154,7 @@ def main() -> None:
     result["workers_over_one"] = result["pair_final_agent_steps_per_s"] / result["pair_final_one_worker_agent_steps_per_s"]
     fastest = max(result["pair_agent_steps_per_s"], result["pair_final_agent_steps_per_s"])
     result["numpy_steps"] = args.numpy_steps
-    result["numpy_agent_steps_per_s"] = numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps)
+    result["numpy_agent_steps_per_s"] = numpy_speed
     result["speedup_vs_numpy"] = fastest / result["numpy_agent_steps_per_s"]
     result["meets_3e6"] = fastest >= 3e6
     result["meets_1000x_numpy"] = result["speedup_vs_numpy"] >= 1000
