@@ -258,8 +258,17 @@ if ruptures is not None:
             return self
 
         def error(self, start, end):
+            # ``ndarray.sum`` is ``np.sum``'s reduction without its wrapper, which
+            # cost more than the arithmetic: PELT calls this 14 million times at
+            # the paper profile (90 s of 530 s).
             s1 = self._sum[end] - self._sum[start]
-            return float(np.sum(self._sum2[end] - self._sum2[start] - s1**2 / (end - start)))
+            return float((self._sum2[end] - self._sum2[start] - s1**2 / (end - start)).sum())
+
+
+@jax.jit
+def _novel_log_marginal(prior: NormalGamma, stats: RewardStats):
+    r""":math:`\sum_k` :func:`log_marginal_likelihood` of one segment's statistics; one program instead of a dozen eager operations."""
+    return jnp.sum(log_marginal_likelihood(prior, stats))
 
 
 def _segment_label(tracker: Tracker, emissions, keys, rewards, log_init):
@@ -269,7 +278,7 @@ def _segment_label(tracker: Tracker, emissions, keys, rewards, log_init):
     mean = np.bincount(keys, rewards, num_keys) / np.maximum(count, 1)
     m2 = np.bincount(keys, (rewards - mean[keys]) ** 2, num_keys)
     stats = RewardStats(*(jnp.asarray(x) for x in (count, mean, m2)))
-    novel = float(jnp.sum(log_marginal_likelihood(tracker.novel_prior, stats)))
+    novel = float(_novel_log_marginal(tracker.novel_prior, stats))
     return int(np.argmax(np.append(emissions[:, :-1].sum(0), novel) + log_init))
 
 
