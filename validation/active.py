@@ -59,12 +59,14 @@ SIZES = {
     # The paper's world and library (10 x 10, 14 tasks, 10,000 samples per
     # key) at the slip its figures use, under the keying whose rewards the
     # gain describes exactly, with fig_active's 14 targets x 2 seeds x 3,000
-    # steps per policy. At 3 seeds one case took about 5.5 min here, most of
-    # it replanning for the shifted (novel) targets, whose posterior keeps
-    # moving (info_planned: 92 s for them against 38 s for the library
-    # targets); every slip and both keyings at 5 seeds x 5,000 steps would
-    # take hours. Pass ``slips``, ``reward_keys``, ``num_seeds`` and
-    # ``num_steps`` to ``run`` for a larger grid.
+    # steps per policy. At 3 seeds one case took about 5.5 min here (float32,
+    # alone), most of it replanning for the shifted (novel) targets, whose
+    # posterior keeps moving (info_planned: 92 s for them against 38 s for
+    # the library targets); in the float64 paper report these sizes took
+    # 25.6 min beside another suite (stop 27). Every slip and both keyings at
+    # 5 seeds x 5,000 steps would take hours. Pass ``slips``,
+    # ``reward_keys``, ``num_seeds`` and ``num_steps`` to ``run`` for a
+    # larger grid.
     "paper": {
         **_BASE,
         "suites": ["four_corner", "single_goal"], "slips": [0.01], "reward_keys": ["transition"],
