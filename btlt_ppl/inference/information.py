@@ -314,16 +314,17 @@ def _phi(u):
     For :math:`u > 0` the second term is :math:`\log(1 + x)/x` with
     :math:`x = e^{-u} \in (0, 1)`. :math:`u` is clipped where :math:`e^{\pm u}`
     would leave the floating-point range; beyond that :math:`\varphi` is 0 or
-    :math:`u + 1` to rounding.
+    :math:`u + 1` to rounding. Both branches need only :math:`e^{-|u|}` and its
+    ``log1p``: one exponential and one logarithm per node, where a branch of
+    its own each took two (the values are the same bit for bit, since
+    :math:`-|u|` is :math:`u` or :math:`-u` exactly).
     """
     bound = -float(np.log(np.finfo(u.dtype).tiny)) - 8.0
     u = jnp.clip(u, -bound, bound)
-    low = jnp.minimum(u, 0.0)
-    a = jnp.exp(low)
-    negative = jnp.log1p(a) + a * (jnp.log1p(a) - low)
-    high = jnp.maximum(u, 0.0)
-    x = jnp.exp(-high)
-    positive = high + jnp.log1p(x) + jnp.log1p(x) / x
+    e = jnp.exp(-jnp.abs(u))  # e^u for u <= 0, e^{-u} for u > 0
+    log1p_e = jnp.log1p(e)
+    negative = log1p_e + e * (log1p_e - u)
+    positive = u + log1p_e + log1p_e / e
     return jnp.where(u <= 0, negative, positive)
 
 

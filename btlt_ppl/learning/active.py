@@ -47,7 +47,7 @@ import numpy as np
 from btlt_ppl.envs.exact import expected_reward, reward_outcomes
 from btlt_ppl.envs.grid import NUM_ACTIONS, NUM_OUTCOMES
 from btlt_ppl.envs.keys import key_index
-from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_nonnegative
+from btlt_ppl.inference.checks import check_count, check_in_open_interval, check_nonnegative, check_positive
 from btlt_ppl.inference.information import (
     KeyGains,
     RewardLaws,
@@ -132,8 +132,8 @@ class PlanState(NamedTuple):
 
 
 @functools.lru_cache(maxsize=8)
-def _library_laws(library: TaskLibrary):
-    """Flat predictive laws ``[P, n]``, their divergences ``[P, n, n]``, keys and key weights; cached per library object."""
+def _library_laws(library: TaskLibrary, x64: bool):
+    """Flat predictive laws ``[P, n]``, their divergences ``[P, n, n]``, keys and key weights; cached per library object and precision."""
     laws = predictive_laws(NormalGamma(*(jnp.asarray(x) for x in library.posterior)))
     num_tasks = library.num_tasks
     flat = RewardLaws(*(x.reshape(-1, num_tasks) for x in laws))
@@ -145,6 +145,21 @@ def _library_laws(library: TaskLibrary):
     weight = jnp.zeros(flat.loc.shape[0], out.prob.dtype).at[key_of.ravel()].add(out.prob.ravel())
     divergence = key_divergences(flat)
     return flat, divergence, out, key_of, np.clip(np.asarray(weight), 0.0, 1.0)
+
+
+@functools.lru_cache(maxsize=4)
+def _library_gains(library: TaskLibrary, tolerance: float, x64: bool):
+    """The gain table of the informative keys and each task's expected reward map; cached per library object and precision.
+
+    Neither depends on the target or the policy's settings, and the table is
+    the costly part of a model (at 10 x 10 with 14 tasks about 3.7 s in
+    float64, where the rest of :func:`build_active_model` takes milliseconds):
+    a suite that localizes many targets of one library builds it once.
+    """
+    laws, divergence, _, _, weight = _library_laws(library, x64)
+    gains = key_gains(laws, weight, tolerance, divergence=divergence)
+    task_reward = jax.vmap(lambda p: expected_reward(library.world, p))(jax.tree.map(jnp.asarray, library.tasks))
+    return gains, task_reward
 
 
 def build_active_model(
@@ -171,11 +186,10 @@ def build_active_model(
     check_count("replan_every", replan_every)
     if not -1 <= int(target_index) < library.num_tasks:
         raise ValueError(f"target_index must lie in [-1, {library.num_tasks}); got {target_index}")
-    laws, divergence, out, key_of, weight = _library_laws(library)
-    gains = key_gains(laws, weight, tolerance, divergence=divergence)
-    task_reward = jax.vmap(lambda p: expected_reward(library.world, p))(
-        jax.tree.map(jnp.asarray, library.tasks)
-    )
+    check_positive("tolerance", tolerance)
+    x64 = bool(jax.config.jax_enable_x64)
+    _, divergence, out, key_of, _ = _library_laws(library, x64)
+    gains, task_reward = _library_gains(library, float(tolerance), x64)
     if target_index >= 0:
         rivals = jnp.where(jnp.arange(library.num_tasks) == target_index, jnp.inf, divergence[:, target_index, :])
         evidence = jnp.min(rivals, axis=-1)

@@ -136,6 +136,29 @@ def test_bad_settings_are_rejected(library):
         build_active_model(library, replan_every=0)
     with pytest.raises(ValueError, match="target_index"):
         build_active_model(library, target_index=3)
+    with pytest.raises(ValueError, match="tolerance"):
+        build_active_model(library, tolerance=0.0)
+
+
+def test_models_of_one_library_share_its_gain_table_and_differ_in_the_target_only(library):
+    # The gain table is built once per library, tolerance and precision; a
+    # model for another target or other settings reuses it, and its values are
+    # those of a table built for it alone (key_gains on the same laws).
+    from btlt_ppl.inference.information import key_gains
+    from btlt_ppl.learning import active
+
+    first, second = build_active_model(library, 0), build_active_model(library, 2, info_lambda=0.5, gamma=0.7)
+    assert second.gains is first.gains
+    assert not np.array_equal(np.asarray(first.oracle_reward), np.asarray(second.oracle_reward))
+    laws, divergence, _, _, weight = active._library_laws(library, bool(jax.config.jax_enable_x64))
+    alone = key_gains(laws, weight, 1e-4, divergence=divergence)
+    for x, y in zip(jax.tree.leaves(alone), jax.tree.leaves(first.gains)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    looser = build_active_model(library, tolerance=1e-2)
+    assert looser.gains is not first.gains and looser.gains.kept.shape[0] <= first.gains.kept.shape[0]
+    other = four_corner_library(slip=0.1, num_tasks=3, samples_per_pair=301, width=3, height=3, reward_key="transition")
+    assert other is not library
+    assert build_active_model(other).gains is not first.gains
 
 
 def test_active_suite_rejects_bad_sizes():
