@@ -200,7 +200,12 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     distance = _oracle_distances(library, [c[2] for c in cases])
     total = sizes["num_localize_steps"] + sizes["num_learn_steps"]
     base = jax.random.fold_in(jax.random.key(seed), _KEY_TAG)
-    rewards, source, prob_novel, is_novel, chosen_rank = [], [], [], [], []
+    window = total // sizes["num_windows"]
+    # Each target's rewards ([agent, seed, step], 53 MB at the paper sizes) are
+    # reduced as they come: the stacked rewards of every target (1.5 GB) took
+    # 20 s to stack alone. numpy reduces each row of the last axis the same
+    # way whether or not it is stacked, so the numbers are the same.
+    curves, means, finite, source, prob_novel, is_novel, chosen_rank = [], [], [], [], [], [], []
     for j, (kind, t, params) in enumerate(tqdm(cases, desc="transfer suite: targets", disable=not progress)):
         key_auto, key_shared = jax.random.split(jax.random.fold_in(base, j))
         auto = localize_and_transfer(
@@ -213,7 +218,10 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
             key_shared, library.world, params, np.repeat(starts, sizes["num_seeds"], axis=0), total
         )
         per_agent = np.asarray(fixed.reward).reshape(3, sizes["num_seeds"], total)
-        rewards.append(np.stack([per_agent[0], np.asarray(auto.reward), per_agent[1], per_agent[2]]))
+        reward = np.stack([per_agent[0], np.asarray(auto.reward), per_agent[1], per_agent[2]])
+        curves.append(reward.reshape(*reward.shape[:-1], sizes["num_windows"], window).mean(-1))
+        means.append(reward.mean(-1))
+        finite.append(bool(np.isfinite(reward).all()))
         source.append(np.asarray(auto.choice.source))
         prob_novel.append(np.asarray(auto.choice.prob_novel))
         is_novel.append(np.asarray(auto.choice.is_novel))
@@ -221,10 +229,8 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
         rank[order] = np.arange(library.num_tasks)
         chosen_rank.append(rank[np.asarray(auto.choice.source)])
     shape = (len(KINDS), sizes["num_targets"])
-    reward = np.stack(rewards).reshape(*shape, len(AGENTS), sizes["num_seeds"], total)
-    window = total // sizes["num_windows"]
-    curve = reward.reshape(*reward.shape[:-1], sizes["num_windows"], window).mean(-1)
-    mean_reward = reward.mean(-1)  # [kind, target, agent, seed]
+    curve = np.stack(curves).reshape(*shape, len(AGENTS), sizes["num_seeds"], sizes["num_windows"])
+    mean_reward = np.stack(means).reshape(*shape, len(AGENTS), sizes["num_seeds"])  # [kind, target, agent, seed]
     diff = mean_reward - mean_reward[:, :, :1]
     runs = sizes["num_targets"] * sizes["num_seeds"]
     margin = diff.mean((1, 3))
@@ -259,7 +265,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     checks = {
         "auto_transfer_beats_scratch_on_near_tasks": bool(beats.sel(kind="near", agent="auto")),
         "nearest_source_beats_scratch_on_near_tasks": bool(beats.sel(kind="near", agent="nearest")),
-        "rewards_are_finite": bool(np.isfinite(reward).all()),
+        "rewards_are_finite": all(finite),
     }
     settings = dict(
         profile=profile, seed=seed, epsilon=0.1, learning_rate=0.1, gamma=0.95, novel_threshold=0.5,
