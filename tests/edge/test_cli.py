@@ -1,5 +1,8 @@
 """The ``btlt`` command line: the conjugacy table and its exit codes (the report: test_report.py)."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -47,3 +50,20 @@ def test_conjugacy_exits_non_zero_when_a_check_fails(failing_suite):
 def test_conjugacy_refuses_an_unknown_profile():
     result = runner.invoke(cli.app, ["conjugacy", "--profile", "huge"])
     assert result.exit_code == 2 and "profile" in result.output
+
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc settings")
+def test_kept_freed_memory_is_accepted_by_glibc_and_can_be_turned_off(monkeypatch):
+    # What this checks: glibc is found, mallopt accepts the settings (it
+    # returns 0 for a value it refuses), and BTLT_MALLOC=system leaves them.
+    # Their effect is measured, not tested: the threshold suite at the paper
+    # profile took 11.1M minor page faults with glibc's defaults and 0.2M with
+    # these (README, "The paper profile, timed"), while one small program's
+    # faults vary from run to run with the arena glibc gives its threads.
+    code = "from btlt_ppl.cli import keep_freed_memory; print(keep_freed_memory())"
+    runs = {}
+    for mode in ("system", "keep"):
+        monkeypatch.setenv("BTLT_MALLOC", mode)
+        runs[mode] = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert runs == {"system": "False", "keep": "True"}
