@@ -17,6 +17,11 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".jax_cache")
 )
 
+# The CLI's malloc settings (btlt_ppl.cli.keep_freed_memory) made a test
+# process slower (tests/learning/test_rollout.py: 63-69 s against 51-53 s), and
+# the CLI tests run the CLI in the worker: they keep glibc's defaults here.
+os.environ.setdefault("BTLT_MALLOC", "system")
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
