@@ -125,6 +125,8 @@ def keep_freed_memory() -> bool:
     paper profile ran in 157 s with 11.1M faults and in 120 s with 0.2M after
     this (the same numbers). One arena, heap blocks only and a 2 GB trim
     threshold keep the pages: call it before the first JAX computation.
+    ``btlt report --profile paper`` calls it; compile-bound runs (a cold quick
+    report, the tests) are slower with it, so nothing else does.
     ``BTLT_MALLOC=system`` leaves glibc's defaults.
     """
     import ctypes
@@ -160,7 +162,6 @@ def main(
     ),
 ) -> None:
     """btlt_ppl: Bayesian Task Localization, validated."""
-    keep_freed_memory()
     # The validation suites compare with closed forms to tight tolerances.
     jax.config.update("jax_enable_x64", True)
     if not no_cache:
@@ -272,6 +273,10 @@ def report(
     """
     from btlt_ppl.report import build_report, summary_table
 
+    # Only at paper scale: a cold quick report, compile-bound, is slower with it
+    # (the active suite alone, cold: 68 s with glibc's defaults, 91 s with it).
+    if profile == "paper":
+        keep_freed_memory()
     try:
         outcomes = build_report(
             out,
