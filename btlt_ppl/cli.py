@@ -122,7 +122,7 @@ def keep_freed_memory() -> bool:
     returned to the system and faulted in (and zeroed) again at every call.
     The paper report took 55 million minor page faults that way, about 210 GB
     of pages and most of its 336 s of system time; the threshold suite at the
-    paper profile ran in 157 s with 11.1M faults and in 120 s with 0.2M after
+    paper profile ran in 157 s with 11.1M faults and in 127 s with 0.2M after
     this (the same numbers). One arena, heap blocks only and a 2 GB trim
     threshold keep the pages: call it before the first JAX computation.
     ``btlt report --profile paper`` calls it; compile-bound runs (a cold quick

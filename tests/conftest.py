@@ -17,9 +17,10 @@ os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parent.parent / ".jax_cache")
 )
 
-# The CLI's malloc settings (btlt_ppl.cli.keep_freed_memory) made a test
-# process slower (tests/learning/test_rollout.py: 63-69 s against 51-53 s), and
-# the CLI tests run the CLI in the worker: they keep glibc's defaults here.
+# The paper report's malloc settings (btlt_ppl.cli.keep_freed_memory) made a
+# test process slower (tests/learning/test_rollout.py: 63-69 s against 51-53 s);
+# the CLI tests run the CLI in the worker, so a test that asks for the paper
+# profile keeps glibc's defaults too.
 os.environ.setdefault("BTLT_MALLOC", "system")
 
 import jax  # noqa: E402

@@ -52,11 +52,11 @@ def test_conjugacy_refuses_an_unknown_profile():
     assert result.exit_code == 2 and "profile" in result.output
 
 
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc settings")
 def test_kept_freed_memory_is_accepted_by_glibc_and_can_be_turned_off(monkeypatch):
-    # What this checks: glibc is found, mallopt accepts the settings (it
-    # returns 0 for a value it refuses), and BTLT_MALLOC=system leaves them.
+    # What this checks: glibc is found, mallopt accepts the settings, and
+    # BTLT_MALLOC=system leaves them. It cannot catch a wrong parameter code:
+    # glibc's mallopt returns 1 for a parameter it does not know (planted: -99).
     # Their effect is measured, not tested: the threshold suite at the paper
     # profile took 11.1M minor page faults with glibc's defaults and 0.2M with
     # these (README, "The paper profile, timed"), while one small program's
