@@ -12,7 +12,9 @@ them. With :math:`N` replications, :math:`L` posterior draws each, rank
   all :math:`B` at once with probability at least :math:`\gamma` (Bonferroni).
 - **ECDF difference** (Säilynoja, Bürkner and Vehtari 2022):
   :math:`F_N(x) - x` with :math:`F_N` the ECDF of the :math:`u_i`, against
-  the simultaneous :math:`\gamma` band of :func:`arviz_stats.ecdf_utils.ecdf_pit`.
+  the simultaneous :math:`\gamma` band of :func:`arviz_stats.ecdf_utils.ecdf_pit`
+  (computed here as :func:`uniform_band`, the same numbers with the
+  binomial tails read only where they can be smallest).
 - **Coverage difference** (SBC's ``plot_coverage_diff``): the central
   :math:`\gamma'` posterior interval holds the truth iff
   :math:`|2u - 1| \le \gamma'`, so the empirical coverage is the ECDF of
@@ -46,8 +48,8 @@ from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
-from arviz_stats.ecdf_utils import ecdf_pit
-from scipy import stats
+from arviz_stats.ecdf_utils import compute_ecdf, get_pointwise_confidence_band
+from scipy import special, stats
 
 __all__ = [
     "BAND_SEED",
@@ -130,18 +132,85 @@ def rank_histogram(ranks, num_draws: int, num_bins: int, prob: float = 0.99) -> 
     return RankHistogram(counts, n * p, stats.binom.ppf(eps / 2, n, p), stats.binom.ppf(1 - eps / 2, n, p))
 
 
+#: Points per block of :func:`_smallest_tail`'s bound (fastest of 8 to 64 at 100,000 values).
+_TAIL_BLOCK = 32
+#: Stride of the exact tails that seed its bound (every 64th point).
+_TAIL_STRIDE = 64
+#: Relative slack on that bound, far above the rounding of ``bdtr`` (about 1e-15).
+_TAIL_SLACK = 1e-9
+
+
+def _smallest_tail(tail, bound) -> float:
+    r""":math:`\min_i` ``tail(i)`` over the grid, reading ``tail`` only in blocks whose ``bound`` can reach the minimum.
+
+    ``tail(idx)`` gives the exact tail probabilities at the indices ``idx``;
+    ``bound[b]`` is at most every value of block ``b`` (points
+    ``b * _TAIL_BLOCK`` to the next block). An exact minimum over every
+    :data:`_TAIL_STRIDE`-th point bounds the answer from above; a block whose
+    lower bound exceeds it cannot hold the minimum, so the minimum of the rest
+    is the minimum of all, bit for bit.
+    """
+    size = bound.size * _TAIL_BLOCK
+    best = np.min(tail(np.arange(0, size, _TAIL_STRIDE)))
+    blocks = np.flatnonzero(bound <= best + _TAIL_SLACK * abs(best))
+    idx = (blocks[:, None] * _TAIL_BLOCK + np.arange(_TAIL_BLOCK)).ravel()
+    return np.min(tail(idx))
+
+
+def _simultaneous_level(num_values: int, prob: float, num_simulations: int, rng) -> float:
+    r"""arviz-stats' ``simulate_confidence_bands`` (one chain), with the same draws and the same result.
+
+    Per simulation of ``num_values`` uniforms with ECDF counts :math:`k_i` at
+    :math:`x_i = i/N`, :math:`\gamma = 1 - 2\min(\min_i F(k_i), \min_i[1 - F(k_i - 1)])`,
+    :math:`F` the :math:`\mathrm{Bin}(N, x_i)` CDF; the level is the ``prob``
+    quantile of :math:`\gamma`. Both inner minima are over monotone pieces:
+    :math:`k_i` never decreases and :math:`x_i` increases, and :math:`F(k; N, x)`
+    rises in :math:`k` and falls in :math:`x`, so over a block :math:`[a, b]`
+    :math:`F(k_i) \ge F(k_a; x_b)` and :math:`1 - F(k_i - 1) \ge 1 - F(k_b - 1; x_a)`.
+    :func:`_smallest_tail` reads the tails only where these bounds reach the
+    minimum: about 7 % of the ``bdtr`` calls at 100,000 values.
+
+    As in arviz-stats 1.3, ``bdtr(-1, ...)`` is NaN, so where the first count
+    is 0 the upper tail is NaN and Python's ``min`` keeps the lower one.
+    """
+    x = np.arange(1, num_values) / num_values
+    pad = -x.size % _TAIL_BLOCK
+    starts = np.arange(0, x.size, _TAIL_BLOCK)
+    ends = np.minimum(starts + _TAIL_BLOCK, x.size) - 1
+    gamma = np.empty(num_simulations)
+    for i in range(num_simulations):
+        sample = rng.uniform(0, 1, size=num_values)
+        k = (compute_ecdf(sample, x) * num_values).astype(int)
+        # Padded with the last point's values, which the minimum already holds.
+        kp, xp = np.pad(k, (0, pad), mode="edge"), np.pad(x, (0, pad), mode="edge")
+        lower = _smallest_tail(lambda j: special.bdtr(kp[j], num_values, xp[j]), special.bdtr(k[starts], num_values, x[ends]))
+        if k[0] < 1:
+            upper = np.nan
+        else:
+            upper = _smallest_tail(
+                lambda j: 1 - special.bdtr(kp[j] - 1, num_values, xp[j]),
+                1 - special.bdtr(k[ends] - 1, num_values, x[starts]),
+            )
+        gamma[i] = 1 - 2 * min(lower, upper)
+    return np.quantile(gamma, prob)
+
+
 @lru_cache(maxsize=64)
 def uniform_band(num_values: int, prob: float, num_simulations: int):
     """Grid and simultaneous ``prob`` ECDF band ``(x, lower, upper)`` of ``num_values`` uniforms.
 
-    :func:`arviz_stats.ecdf_utils.ecdf_pit`'s simulation (``num_simulations``
-    draws seeded with :data:`BAND_SEED`, about 2 s at 2,000 values). It
-    depends on nothing else, so it is cached: the PIT-ECDF panels and the
-    ECDF and coverage differences of one report share one simulation per size.
+    :func:`arviz_stats.ecdf_utils.ecdf_pit`'s band (``num_simulations``
+    draws seeded with :data:`BAND_SEED`), bit for bit, by
+    :func:`_simultaneous_level`: 11 s at 100,000 values and 500 simulations
+    on a 2-core machine, where arviz-stats' loop takes about 170 s (0.34 s a
+    simulation). It depends on nothing else, so it
+    is cached: the PIT-ECDF panels and the ECDF and coverage differences of
+    one report share one simulation per size.
     """
-    x, _, lower, upper = ecdf_pit(
-        np.linspace(0, 1, num_values), prob, n_simulations=num_simulations, rng=np.random.default_rng(BAND_SEED)
-    )
+    level = _simultaneous_level(num_values, prob, num_simulations, np.random.default_rng(BAND_SEED))
+    x = np.arange(1, num_values) / num_values
+    lower, upper = get_pointwise_confidence_band(level, num_values, x)
+    x, lower, upper = (np.concatenate(([0.0], a, [1.0])) for a in (x, lower, upper))
     for a in (x, lower, upper):
         a.setflags(write=False)
     return x, lower, upper

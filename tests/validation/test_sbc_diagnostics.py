@@ -55,6 +55,22 @@ def test_ecdf_and_coverage_differences_stay_in_band_for_uniform_pit_and_leave_it
     assert np.any(b.difference < b.lower)
 
 
+@pytest.mark.parametrize(("num_values", "num_simulations"), [(2, 40), (33, 60), (1000, 60), (4097, 30), (30000, 8)])
+def test_uniform_band_is_arviz_stats_ecdf_pit_band_bit_for_bit(num_values, num_simulations):
+    # Reference: arviz-stats' own simulation, which reads every binomial tail.
+    # The sizes cover one block, a partial last block (33, 4097 values) and
+    # a grid where most blocks are skipped; the draws are the same, so the
+    # band must be the same to the last bit.
+    from arviz_stats.ecdf_utils import ecdf_pit
+
+    x, _, lower, upper = ecdf_pit(
+        np.linspace(0, 1, num_values), 0.99, num_simulations, rng=np.random.default_rng(views.BAND_SEED)
+    )
+    band = views.uniform_band.__wrapped__(num_values, 0.99, num_simulations)
+    for got, want in zip(band, (x, lower, upper)):
+        np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize(
     ("call", "message"),
     [
