@@ -25,14 +25,14 @@ dozen steps). Methods, each labelling every step with a task or "novel":
   every :math:`W` steps (``windows``);
 - ``novelty_restart``: the same localizer restarted whenever its novelty test
   fires (the paper's per-key z-test, :math:`c = 0.95`, 7 samples);
-- ``pelt_hindsight``: offline, PELT (``ruptures``) on the whole run's
-  per-step log predictive of every task (the filter's own emissions, minus
-  their maximum, clipped at -10), an :math:`\ell_2` mean-shift cost, then each
-  segment labelled by its exact posterior (library predictives and the novel
-  task's normal-gamma marginal likelihood); its penalty is the best of
-  ``pelt_penalties`` by step accuracy, chosen with the truth (an oracle: the
-  most favourable reading of the baseline). Missing ``ruptures``
-  (``pip install -e '.[tracking]'``) leaves its rows NaN.
+- ``pelt_hindsight``: offline, PELT (Killick, Fearnhead and Eckley 2012;
+  :func:`pelt_breakpoints`, the breakpoints of ``ruptures.Pelt`` bit for bit)
+  on the whole run's per-step log predictive of every task (the filter's own
+  emissions, minus their maximum, clipped at -10), an :math:`\ell_2`
+  mean-shift cost, then each segment labelled by its exact posterior (library
+  predictives and the novel task's normal-gamma marginal likelihood); its
+  penalty is the best of ``pelt_penalties`` by step accuracy, chosen with the
+  truth (an oracle: the most favourable reading of the baseline).
 
 Per method: ``detection_rate`` (switches whose new task is labelled before the
 next switch), ``median_delay`` (steps from a switch to that label),
@@ -79,11 +79,6 @@ from btlt_ppl.validation.libraries import LIBRARY_SIZES, four_corner_library
 from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count, resolve_sizes
 from btlt_ppl.validation.tracking_sbc import SBC_BINS, sbc_node
-
-try:
-    import ruptures
-except ImportError:  # an optional extra: the hindsight baseline is left out
-    ruptures = None
 
 __all__ = ["METRICS", "NOVEL_POOL", "NUM_RUNS", "SIZES", "TITLE", "describe", "plot", "run", "switch_schedule", "switching_rollout"]
 
@@ -242,27 +237,54 @@ def _emissions(tracker: Tracker, keys, rewards):
     return jnp.concatenate([lib, novel[:, None]], axis=1)
 
 
-if ruptures is not None:
+def pelt_breakpoints(signal, penalty: float, min_size: int = 10, jump: int = 20) -> list[int]:
+    r"""PELT's optimal segmentation of ``signal`` ``[T, d]`` under an :math:`\ell_2` mean-shift cost: the segment ends.
 
-    class _CumulativeL2(ruptures.base.BaseCost):
-        r"""ruptures' :math:`\ell_2` cost :math:`\sum_d \sum_{t \in [a, b)} (x_{td} - \bar x_d)^2` from prefix sums, ``O(d)`` per segment."""
+    Minimises :math:`\sum_j [C(x_{\tau_{j-1}:\tau_j}) + \beta]` over
+    segmentations, :math:`C(x_{a:b}) = \sum_d \sum_{t \in [a, b)} (x_{td} - \bar x_d)^2`
+    from prefix sums, with the recursion and pruning of Killick, Fearnhead and
+    Eckley (2012), :math:`F(b) = \min_{t \in R_b} F(t) + C(x_{t:b}) + \beta`,
+    :math:`R_{b'} = \{t \in R_b : F(t) + C(x_{t:b}) + \beta \le F(b) + \beta\} \cup \{\cdot\}`,
+    exactly as ``ruptures.Pelt(min_size, jump).predict(pen=penalty)`` runs it:
+    ends on every ``jump``-th step (and ``T``), each new candidate start the
+    last ``jump`` multiple ``min_size`` before the end, ties to the earliest
+    candidate. Its costs are summed in the same order, so the breakpoints are
+    ruptures' bit for bit (``tests/validation/test_tracking.py``), one
+    vectorised step per end where ruptures makes a Python call per candidate:
+    about 5 times as fast at the paper profile's 20,000 steps.
 
-        model = "l2_prefix_sums"
-        min_size = 2
-
-        def fit(self, signal):
-            self.signal = np.asarray(signal, float)
-            zero = np.zeros((1, self.signal.shape[1]))
-            self._sum = np.concatenate([zero, np.cumsum(self.signal, 0)])
-            self._sum2 = np.concatenate([zero, np.cumsum(self.signal**2, 0)])
-            return self
-
-        def error(self, start, end):
-            # ``ndarray.sum`` is ``np.sum``'s reduction without its wrapper, which
-            # cost more than the arithmetic: PELT calls this 14 million times at
-            # the paper profile (90 s of 530 s).
-            s1 = self._sum[end] - self._sum[start]
-            return float((self._sum2[end] - self._sum2[start] - s1**2 / (end - start)).sum())
+    Raises
+    ------
+    ValueError
+        For a ``signal`` that is not 2-D with at least ``min_size`` steps, or
+        ``min_size`` or ``jump`` not an integer >= 1.
+    """
+    signal = np.asarray(signal, float)
+    for name, value in (("min_size", min_size), ("jump", jump)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    if signal.ndim != 2 or signal.shape[0] < max(min_size, 2):
+        raise ValueError(f"signal must be 2-D with at least {max(min_size, 2)} steps; got shape {signal.shape}")
+    num_steps = signal.shape[0]
+    min_size = max(min_size, 2)  # ruptures' floor for its l2 cost
+    zero = np.zeros((1, signal.shape[1]))
+    total, total2 = (np.concatenate([zero, np.cumsum(x, 0)]) for x in (signal, signal**2))
+    best = np.zeros(num_steps + 1)  # F(b), the optimal cost of x[0:b]
+    start_of = np.zeros(num_steps + 1, np.int64)  # the last segment's start in that optimum
+    candidates = np.empty(0, np.int64)
+    for end in [k for k in range(0, num_steps, jump) if k >= min_size] + [num_steps]:
+        candidates = np.append(candidates, (end - min_size) // jump * jump)
+        s1 = total[end] - total[candidates]
+        cost = (total2[end] - total2[candidates] - s1**2 / (end - candidates)[:, None]).sum(axis=1)
+        value = best[candidates] + (cost + penalty)
+        i = int(np.argmin(value))
+        best[end], start_of[end] = value[i], candidates[i]
+        candidates = candidates[value <= best[end] + penalty]
+    ends, end = [], num_steps
+    while end > 0:
+        ends.append(end)
+        end = int(start_of[end])
+    return ends[::-1]
 
 
 @jax.jit
@@ -284,7 +306,7 @@ def _segment_label(tracker: Tracker, emissions, keys, rewards, log_init):
 
 def _pelt_labels(tracker: Tracker, emissions, keys, rewards, penalty):
     signal = np.maximum(emissions - emissions.max(1, keepdims=True), -CLIP)
-    ends = ruptures.Pelt(custom_cost=_CumulativeL2(), min_size=10, jump=20).fit(signal).predict(pen=penalty)
+    ends = pelt_breakpoints(signal, penalty)
     labels, start = np.empty(len(keys), np.int8), 0
     log_init = np.asarray(tracker.log_init)
     for end in ends:
@@ -380,13 +402,12 @@ def _grid_node(sizes, seed):
                     localizer, keyed["transition"], reward, w))
             found["novelty_restart"] = np.asarray(jax.vmap(_localizer_labels, (None, 0, 0, None))(
                 localizer, keyed["transition"], reward, 0))
-            if ruptures is not None:
-                emissions = np.asarray(jax.vmap(_emissions, (None, 0, 0))(trackers["transition"], keyed["transition"], reward))
-                k_np, r_np = np.asarray(keyed["transition"]), np.asarray(reward)
-                tries = [np.stack([_pelt_labels(trackers["transition"], e, k, r, pen)
-                                   for e, k, r in zip(emissions, k_np, r_np)]) for pen in sizes["pelt_penalties"]]
-                accuracy = [np.mean(t == truth) for t in tries]
-                found["pelt_hindsight"], penalty[i, j] = tries[int(np.argmax(accuracy))], sizes["pelt_penalties"][int(np.argmax(accuracy))]
+            emissions = np.asarray(jax.vmap(_emissions, (None, 0, 0))(trackers["transition"], keyed["transition"], reward))
+            k_np, r_np = np.asarray(keyed["transition"]), np.asarray(reward)
+            tries = [np.stack([_pelt_labels(trackers["transition"], e, k, r, pen)
+                               for e, k, r in zip(emissions, k_np, r_np)]) for pen in sizes["pelt_penalties"]]
+            accuracy = [np.mean(t == truth) for t in tries]
+            found["pelt_hindsight"], penalty[i, j] = tries[int(np.argmax(accuracy))], sizes["pelt_penalties"][int(np.argmax(accuracy))]
             for m, name in enumerate(method_names):
                 if name in found:
                     metrics[i, j, m] = list(_metrics(truth, found[name]).values())
@@ -479,7 +500,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     check_count("seed", seed, 0)
     settings = dict(profile=profile, seed=seed, policy="library_greedy", epsilon=EPSILON, num_runs=NUM_RUNS,
-                    novel_pool=NOVEL_POOL, reward_key="transition", ruptures=ruptures is not None, **sizes)
+                    novel_pool=NOVEL_POOL, reward_key="transition", pelt="l2 mean shift, min_size=10, jump=20", **sizes)
     nodes = {}
     for name, node in (("grid", _grid_node(sizes, seed)), ("sbc", sbc_node(sizes, seed))):
         node.attrs["settings"] = json.dumps({**settings, **result_settings(node)}, sort_keys=True)

@@ -67,3 +67,43 @@ def test_gym_reset_options_switch_the_task_and_keep_the_state():
         env.reset(options={"params": {"slip": 0.1}})
     with pytest.raises(ValueError, match="keep_state"):
         GridWorldEnv(world).reset(options={"keep_state": True})
+
+
+@pytest.mark.parametrize(
+    ("num_steps", "dims", "segments", "penalty"),
+    [(1000, 5, 3, 10.0), (1003, 1, 0, 30.0), (4000, 15, 12, 30.0), (4000, 15, 12, 100.0), (3000, 15, 40, 3.0)],
+)
+def test_pelt_breakpoints_are_ruptures_pelt_breakpoints(num_steps, dims, segments, penalty):
+    # Reference: ruptures.Pelt with its own l2 cost (CostL2, a variance per
+    # segment rather than prefix sums) on piecewise-constant signals clipped
+    # like the suite's emissions. The ends must be the same list: both
+    # minimise the same penalised cost with the same candidates and ties.
+    # 1003 steps leaves a last end off the jump grid; penalty 3 gives many
+    # short segments; one case has no change at all.
+    ruptures = pytest.importorskip("ruptures")
+
+    rng = np.random.default_rng(num_steps + segments)
+    cuts = np.sort(rng.choice(np.arange(50, num_steps - 50), segments, replace=False))
+    level = rng.normal(size=(segments + 1, dims)) * 2
+    signal = np.maximum(level[np.searchsorted(cuts, np.arange(num_steps), side="right")]
+                        + rng.normal(size=(num_steps, dims)) - 3, -tracking.CLIP)
+    want = ruptures.Pelt(custom_cost=ruptures.costs.CostL2(), min_size=10, jump=20).fit(signal).predict(pen=penalty)
+    assert tracking.pelt_breakpoints(signal, penalty) == want
+    assert (segments == 0) == (want == [num_steps])
+
+
+def test_pelt_breakpoints_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="signal must be 2-D"):
+        tracking.pelt_breakpoints(np.zeros(100), 1.0)
+    with pytest.raises(ValueError, match="jump must be an integer >= 1"):
+        tracking.pelt_breakpoints(np.zeros((100, 2)), 1.0, jump=0)
+
+
+def test_pelt_breakpoints_break_ties_to_the_earliest_start_as_ruptures_does():
+    # A constant signal (the clipped floor of the emissions) at penalty 0:
+    # every segmentation costs 0, and ruptures keeps the first candidate of
+    # each tie, so one segment. Ties to the latest would cut at every 20th step.
+    ruptures = pytest.importorskip("ruptures")
+    signal = np.full((400, 3), -tracking.CLIP)
+    want = ruptures.Pelt(custom_cost=ruptures.costs.CostL2(), min_size=10, jump=20).fit(signal).predict(pen=0.0)
+    assert tracking.pelt_breakpoints(signal, 0.0) == want == [400]
