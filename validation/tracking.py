@@ -80,7 +80,10 @@ from btlt_ppl.validation.results import make_result, result_settings
 from btlt_ppl.validation.sizes import check_count, resolve_sizes
 from btlt_ppl.validation.tracking_sbc import SBC_BINS, sbc_node
 
-__all__ = ["METRICS", "NOVEL_POOL", "NUM_RUNS", "SIZES", "TITLE", "describe", "plot", "run", "switch_schedule", "switching_rollout"]
+__all__ = [
+    "METRICS", "NOVEL_POOL", "NUM_RUNS", "SIZES", "TITLE", "describe", "pelt_breakpoints", "plot", "run", "switch_schedule",
+    "switching_rollout",
+]
 
 TITLE = "Tasks that change without warning: the tracking filter against restarted localizers and hindsight changepoints"
 
