@@ -291,31 +291,42 @@ def pelt_breakpoints(signal, penalty: float, min_size: int = 10, jump: int = 20)
 
 
 @jax.jit
-def _novel_log_marginal(prior: NormalGamma, stats: RewardStats):
-    r""":math:`\sum_k` :func:`log_marginal_likelihood` of one segment's statistics; one program instead of a dozen eager operations."""
-    return jnp.sum(log_marginal_likelihood(prior, stats))
+def _novel_log_marginals(prior: NormalGamma, keys, stats: RewardStats):
+    """:func:`log_marginal_likelihood` of the novel task at each (segment, key) cell with rewards: ``[C]``."""
+    return log_marginal_likelihood(NormalGamma(*(x[keys] for x in prior)), stats)
 
 
-def _segment_label(tracker: Tracker, emissions, keys, rewards, log_init):
-    """The most probable task of one segment: library predictives summed, the novel task's marginal likelihood."""
-    num_keys = tracker.num_keys
-    count = np.bincount(keys, minlength=num_keys).astype(float)
-    mean = np.bincount(keys, rewards, num_keys) / np.maximum(count, 1)
-    m2 = np.bincount(keys, (rewards - mean[keys]) ** 2, num_keys)
-    stats = RewardStats(*(jnp.asarray(x) for x in (count, mean, m2)))
-    novel = float(_novel_log_marginal(tracker.novel_prior, stats))
-    return int(np.argmax(np.append(emissions[:, :-1].sum(0), novel) + log_init))
+def _segment_scores(tracker: Tracker, emissions, keys, rewards, ends):
+    r"""Log evidence of each segment ``[start, end)`` of one run for every task: ``[S, n + 1]``, the novel task last.
+
+    A library task's score is its predictives summed over the segment (the
+    filter's emissions); the novel task's is its normal-gamma marginal
+    likelihood, :math:`\sum_k \log p(r_{\kappa = k})` over the keys the
+    segment visits (an unvisited key adds exactly 0). The statistics of every
+    visited (segment, key) cell come from one ``bincount`` each, and their
+    marginals from one call padded to a power of two cells, so that a few
+    programs serve every run.
+    """
+    starts = np.concatenate([[0], ends[:-1]])
+    segment = np.repeat(np.arange(len(ends)), ends - starts)
+    cells, cell_of = np.unique(segment * tracker.num_keys + keys, return_inverse=True)
+    count = np.bincount(cell_of).astype(float)
+    mean = np.bincount(cell_of, rewards) / count
+    m2 = np.bincount(cell_of, (rewards - mean[cell_of]) ** 2)
+    pad = max(1024, 1 << (cells.size - 1).bit_length()) - cells.size
+    stats = RewardStats(*(jnp.asarray(np.pad(x, (0, pad))) for x in (count, mean, m2)))
+    cell_keys = jnp.asarray(np.pad(cells % tracker.num_keys, (0, pad)))
+    values = np.asarray(_novel_log_marginals(tracker.novel_prior, cell_keys, stats))[: cells.size]
+    novel = np.bincount(cells // tracker.num_keys, values, len(ends))
+    library = np.stack([emissions[a:b, :-1].sum(0) for a, b in zip(starts, ends)])
+    return np.column_stack([library, novel])
 
 
 def _pelt_labels(tracker: Tracker, emissions, keys, rewards, penalty):
     signal = np.maximum(emissions - emissions.max(1, keepdims=True), -CLIP)
-    ends = pelt_breakpoints(signal, penalty)
-    labels, start = np.empty(len(keys), np.int8), 0
-    log_init = np.asarray(tracker.log_init)
-    for end in ends:
-        labels[start:end] = _segment_label(tracker, emissions[start:end], keys[start:end], rewards[start:end], log_init)
-        start = end
-    return labels
+    ends = np.asarray(pelt_breakpoints(signal, penalty))
+    labels = np.argmax(_segment_scores(tracker, emissions, keys, rewards, ends) + np.asarray(tracker.log_init), axis=1)
+    return np.repeat(labels.astype(np.int8), np.diff(np.concatenate([[0], ends])))
 
 
 def _metrics(truth, labels):

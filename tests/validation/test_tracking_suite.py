@@ -107,3 +107,42 @@ def test_pelt_breakpoints_break_ties_to_the_earliest_start_as_ruptures_does():
     signal = np.full((400, 3), -tracking.CLIP)
     want = ruptures.Pelt(custom_cost=ruptures.costs.CostL2(), min_size=10, jump=20).fit(signal).predict(pen=0.0)
     assert tracking.pelt_breakpoints(signal, 0.0) == want == [400]
+
+
+def test_segment_scores_are_summed_student_t_predictives_and_sequential_novel_updates():
+    # Reference, per segment and by scipy: a library task's score is its
+    # Student-t predictive log density summed over the segment's rewards; the
+    # novel task's is the product of its one-step predictives, updating the
+    # key's normal-gamma posterior one reward at a time (tau+1,
+    # theta <- (tau theta + r)/(tau + 1), alpha + 1/2,
+    # beta + tau (r - theta)^2 / (2 (tau + 1))), which equals the marginal
+    # likelihood the code takes from each cell's statistics.
+    from scipy import stats
+
+    from btlt_ppl.inference.normal_gamma import NormalGamma
+    from btlt_ppl.inference.tracking import Tracker
+
+    rng = np.random.default_rng(3)
+    num_tasks, num_keys, num_steps = 3, 5, 120
+    library = NormalGamma(rng.normal(size=(num_tasks, num_keys)), rng.uniform(1, 50, (num_tasks, num_keys)),
+                          rng.uniform(2, 30, (num_tasks, num_keys)), rng.uniform(0.5, 5, (num_tasks, num_keys)))
+    tracker = Tracker.build(library, 0.01)
+    keys = rng.integers(0, num_keys, num_steps)
+    rewards = rng.normal(size=num_steps) * 2
+    ends = np.array([13, 40, 41, 100, num_steps])
+    emissions = np.asarray(tracking._emissions(tracker, keys, rewards))
+    got = tracking._segment_scores(tracker, emissions, keys, rewards, ends)
+
+    theta, tau, alpha, beta = (np.broadcast_to(np.asarray(x, float), (num_keys,)) for x in tracker.novel_prior)
+    want = np.zeros((len(ends), num_tasks + 1))
+    for s, (a, b) in enumerate(zip(np.concatenate([[0], ends[:-1]]), ends)):
+        post = [x.copy() for x in (theta, tau, alpha, beta)]
+        for k, r in zip(keys[a:b], rewards[a:b]):
+            for i in range(num_tasks):
+                th, ta, al, be = (np.asarray(x)[i, k] for x in library)
+                want[s, i] += stats.t.logpdf(r, 2 * al, th, np.sqrt(be * (ta + 1) / (al * ta)))
+            th, ta, al, be = (x[k] for x in post)
+            want[s, -1] += stats.t.logpdf(r, 2 * al, th, np.sqrt(be * (ta + 1) / (al * ta)))
+            post[0][k], post[1][k] = (ta * th + r) / (ta + 1), ta + 1
+            post[2][k], post[3][k] = al + 0.5, be + ta * (r - th) ** 2 / (2 * (ta + 1))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
