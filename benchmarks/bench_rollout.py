@@ -17,7 +17,11 @@ exact outcome model of the same task (:func:`~btlt_ppl.envs.exact.reward_outcome
 Welford statistics, and BTLT recomputed over every visited pair after each
 step, as a reader would first write it, timed before the rollouts and,
 like them, the best of ``--repeats`` calls. ``speedup_vs_numpy`` divides the
-fastest rollout's agent-steps/s by the numpy loop's.
+fastest rollout's agent-steps/s by the numpy loop's: since stop 29 that is
+``pair_final_btlt``, the final-record rollout of BTLT alone (``methods=("btlt",)``:
+the statistics, BTLT and the novelty test, the numpy loop's work and more);
+``all_methods_speedup_vs_numpy`` is the same ratio for the fastest rollout of
+all four methods.
 
 The rollouts split the seeds over ``workers`` threads (the CPU cores:
 :func:`~btlt_ppl.learning.rollout.default_workers`); ``pair_final_one_worker``
@@ -125,17 +129,27 @@ def main() -> None:
     )
     # The last run is the fastest configuration on one thread: what the
     # seeds-over-threads split adds.
-    runs = (("pair", "full", None), ("pair", "final", None), ("transition", "full", None), ("pair", "final", 1))
-    for reward_key, record, workers in runs:
+    # ``btlt``: the final-record rollout computing BTLT alone (with the
+    # statistics and the novelty test), the work the numpy loop does.
+    all_methods = ("btlt", "trivial_bayes", "generative", "mse")
+    runs = (
+        ("pair", "full", None, all_methods),
+        ("pair", "final", None, all_methods),
+        ("transition", "full", None, all_methods),
+        ("pair", "final", 1, all_methods),
+        ("pair", "final", None, ("btlt",)),
+    )
+    for reward_key, record, workers, methods in runs:
         if reward_key not in libraries:
             libraries[reward_key] = build_library(
                 suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
             )
         library = libraries[reward_key]
 
-        def run(library=library, record=record, workers=workers):
+        def run(library=library, record=record, workers=workers, methods=methods):
             return run_localization(
-                library, None, 0, args.steps, args.seeds, key=jax.random.key(2), record=record, workers=workers
+                library, None, 0, args.steps, args.seeds, key=jax.random.key(2), record=record, workers=workers,
+                methods=methods,
             )
 
         run()
@@ -145,6 +159,7 @@ def main() -> None:
             run()
             times.append(time.perf_counter() - start)
         name = (reward_key if record == "full" else f"{reward_key}_{record}") + ("_one_worker" if workers else "")
+        name += "_btlt" if methods == ("btlt",) else ""
         result[f"{name}_agent_steps_per_s"] = args.seeds * args.steps / min(times)
         result[f"{reward_key}_num_keys"] = int(library.posterior.theta[0].size)
     result["ratio"] = result["pair_agent_steps_per_s"] / result["transition_agent_steps_per_s"]
@@ -152,11 +167,14 @@ def main() -> None:
     result["meets_1e6"] = min(result["pair_agent_steps_per_s"], result["transition_agent_steps_per_s"]) >= 1e6
     result["final_over_full"] = result["pair_final_agent_steps_per_s"] / result["pair_agent_steps_per_s"]
     result["workers_over_one"] = result["pair_final_agent_steps_per_s"] / result["pair_final_one_worker_agent_steps_per_s"]
-    fastest = max(result["pair_agent_steps_per_s"], result["pair_final_agent_steps_per_s"])
+    result["btlt_over_all_methods"] = result["pair_final_btlt_agent_steps_per_s"] / result["pair_final_agent_steps_per_s"]
+    every_method = max(result["pair_agent_steps_per_s"], result["pair_final_agent_steps_per_s"])
+    fastest = max(every_method, result["pair_final_btlt_agent_steps_per_s"])
     result["numpy_steps"] = args.numpy_steps
     result["numpy_agent_steps_per_s"] = numpy_speed
     result["speedup_vs_numpy"] = fastest / result["numpy_agent_steps_per_s"]
-    result["meets_3e6"] = fastest >= 3e6
+    result["all_methods_speedup_vs_numpy"] = every_method / result["numpy_agent_steps_per_s"]
+    result["meets_3e6"] = every_method >= 3e6
     result["meets_1000x_numpy"] = result["speedup_vs_numpy"] >= 1000
     if args.out is not None:
         result["history"] = _history(args.out, args.change, result)
@@ -172,6 +190,7 @@ HISTORY_FIGURES = (
     "pair_final_agent_steps_per_s",
     "pair_final_one_worker_agent_steps_per_s",
     "transition_agent_steps_per_s",
+    "pair_final_btlt_agent_steps_per_s",
     "numpy_agent_steps_per_s",
     "speedup_vs_numpy",
 )
@@ -184,7 +203,7 @@ def _history(path: Path, change: str, result: dict) -> list:
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
     ).stdout.strip()
     entry = {"change": change, "commit": commit or "unknown"}
-    entry.update({k: round(result[k], 1) for k in HISTORY_FIGURES})
+    entry.update({k: round(result[k], 1) for k in HISTORY_FIGURES if k in result})
     return history + [entry]
 
 

@@ -104,8 +104,19 @@ class FinalRecord(NamedTuple):
     settle_step: jnp.ndarray
 
 
-def _best_tasks(localizer: Localizer, state: LocalizerState):
-    return jnp.stack([localizer.best_task(state, method) for method in METHODS]).astype(jnp.int32)
+def _check_methods(methods) -> tuple:
+    """``methods`` as a tuple in :data:`METHODS` order; ValueError unless a non-empty subset of it."""
+    methods = (methods,) if isinstance(methods, str) else tuple(methods)
+    if not methods or not set(methods) <= set(METHODS):
+        raise ValueError(f"methods must be a non-empty subset of {METHODS}; got {methods!r}")
+    return tuple(m for m in METHODS if m in methods)
+
+
+def _best_tasks(localizer: Localizer, state: LocalizerState, methods=METHODS):
+    """Each method's best task, in :data:`METHODS` order; -1 for a method not in ``methods``."""
+    return jnp.stack(
+        [localizer.best_task(state, m) if m in methods else jnp.asarray(-1) for m in METHODS]
+    ).astype(jnp.int32)
 
 
 def _check_record(record, record_every, num_steps) -> None:
@@ -163,16 +174,21 @@ def make_localizer(
     )
 
 
-def _record(localizer: Localizer, state: LocalizerState, pair, outcome, reward, done) -> StepRecord:
+def _record(localizer: Localizer, state: LocalizerState, pair, outcome, reward, done, methods=METHODS) -> StepRecord:
+    zeros = jnp.zeros(localizer.num_tasks, state.log_lik_btlt.dtype)
+
+    def post(method):
+        return localizer.posterior(state, method) if method in methods else zeros
+
     return StepRecord(
         pair=pair,
         outcome=outcome,
         reward=reward,
         done=done,
-        probs_btlt=localizer.posterior(state, "btlt"),
-        probs_trivial=localizer.posterior(state, "trivial_bayes"),
-        probs_generative=localizer.posterior(state, "generative"),
-        mse_best=localizer.best_task(state, "mse"),
+        probs_btlt=post("btlt"),
+        probs_trivial=post("trivial_bayes"),
+        probs_generative=post("generative"),
+        mse_best=localizer.best_task(state, "mse") if "mse" in methods else jnp.int32(-1),
         novel=localizer.is_novel(state),
     )
 
@@ -191,6 +207,7 @@ def localization_scan(
     record_every: int = 1,
     active: ActiveModel | None = None,
     axis_name=None,
+    methods=METHODS,
 ) -> StepRecord | FinalRecord:
     """One agent, ``num_steps`` world steps in the target task ``params``; pure and jittable.
 
@@ -211,12 +228,22 @@ def localization_scan(
     world, the keys and the localizer's state are the same in all three, so
     the recorded steps agree bit for bit.
 
+    ``methods`` (static, a subset of :data:`~btlt_ppl.inference.localizer.METHODS`)
+    are the methods whose posteriors and settle steps are recorded; the
+    others' fields are zeros (a best task or settle step of -1 and 1). XLA
+    then drops their running sums from the loop, so ``("btlt",)`` steps
+    fastest; the statistics, the novelty test and whatever the policy acts
+    on are always computed, and a recorded method's numbers do not depend on
+    which others are recorded.
+
     Raises
     ------
     ValueError
-        On a bad ``record`` or ``record_every`` (:func:`_check_record`).
+        On a bad ``record`` or ``record_every`` (:func:`_check_record`), or
+        ``methods`` that are not a non-empty subset of ``METHODS``.
     """
     _check_record(record, record_every, num_steps)
+    methods = _check_methods(methods)
     key_reset, key_steps = jax.random.split(key)
     obs, env_state = world.reset(key_reset, params)
 
@@ -241,7 +268,7 @@ def localization_scan(
 
     def recorded_step(carry, key_t):
         carry, (pair, outcome, reward, done) = step(carry, key_t)
-        return carry, _record(localizer, carry[2], pair, outcome, reward, done)
+        return carry, _record(localizer, carry[2], pair, outcome, reward, done, methods)
 
     keys = jax.random.split(key_steps, num_steps)
     loc_state = localizer.init()
@@ -264,7 +291,7 @@ def localization_scan(
         carry, best, since = carry_settle
         key_t, t = xs
         carry, _ = step(carry, key_t)
-        new_best = _best_tasks(localizer, carry[2])
+        new_best = _best_tasks(localizer, carry[2], methods)
         since = jnp.where(new_best == best, since, t)
         return (carry, new_best, since), None
 
@@ -274,18 +301,20 @@ def localization_scan(
     (carry, best, since), _ = jax.lax.scan(settling_step, (carry, best, since), (keys[:-1], steps[:-1]))
     # The last step is taken apart so that its record is the full one.
     carry, final = recorded_step(carry, keys[-1])
-    since = jnp.where(_best_tasks(localizer, carry[2]) == best, since, num_steps)
+    since = jnp.where(_best_tasks(localizer, carry[2], methods) == best, since, num_steps)
     return FinalRecord(final=final, settle_step=since)
 
 
 @partial(
-    jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key", "record", "record_every")
+    jax.jit, static_argnames=("world", "num_steps", "policy", "reward_key", "record", "record_every", "methods")
 )
 def _batched_scan(
-    keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, record, record_every, active
+    keys, world, params, localizer, q_values, num_steps, policy, epsilon, reward_key, record, record_every, active,
+    methods=METHODS,
 ):
     run = partial(
         localization_scan,
+        methods=methods,
         world=world,
         num_steps=num_steps,
         policy=policy,
@@ -568,8 +597,10 @@ def run_localization(
         How the agent acts while localizing (:mod:`btlt_ppl.learning.active`;
         ``"oracle"`` needs a library ``target``). Seeds are vmapped.
     methods : sequence of {"btlt", "trivial_bayes", "generative", "mse"}
-        Which results to keep in the dataset (all are computed: they share
-        one pass).
+        Which methods to compute and keep in the dataset. The others are not
+        computed (:func:`localization_scan`): ``("btlt",)`` is the cheapest
+        rollout, and a method's numbers are the same whichever others run
+        beside it.
     key : jax.random key
         Required. Seed ``j`` uses ``jax.random.split(key, num_seeds)[j]``.
     epsilon : float
@@ -626,10 +657,7 @@ def run_localization(
         )
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}; got {policy!r}")
-    methods = tuple(methods)
-    unknown = set(methods) - set(METHODS)
-    if unknown or not methods:
-        raise ValueError(f"methods must be a non-empty subset of {METHODS}; got {methods!r}")
+    methods = _check_methods(methods)
     num_steps = check_count("num_steps", num_steps)
     num_seeds = check_count("num_seeds", num_seeds)
     check_in_open_interval("epsilon", epsilon, -1e-300, 1.0)
@@ -662,6 +690,7 @@ def run_localization(
         reward_key=reward_key,
         record=record,
         record_every=int(record_every) if record == "thinned" else 1,
+        methods=methods,
     )
     dynamic = dict(
         params=params, localizer=localizer, q_values=jnp.asarray(library.q_values), epsilon=epsilon, active=active

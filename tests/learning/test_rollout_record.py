@@ -75,3 +75,44 @@ def test_settle_steps_equal_a_brute_force_scan_of_the_full_record(runs):
 def test_bad_record_arguments_are_refused(library, kwargs, match):
     with pytest.raises(ValueError, match=match):
         run_localization(library, None, 1, NUM_STEPS, 2, key=jax.random.key(0), **kwargs)
+
+
+@pytest.mark.parametrize("record", ["full", "final"])
+@pytest.mark.parametrize("methods", [("btlt",), ("mse", "generative")])
+def test_a_method_computed_alone_gives_the_numbers_it_gives_beside_the_others(library, runs, record, methods):
+    # Reference: the all-methods rollout of the same keys. Dropping methods
+    # removes their sums from the compiled loop, so this holds only if what
+    # is kept is computed by the same operations: bit for bit, at XLA's
+    # default level too (tests/test_compile_levels.py).
+    full, _, final = runs
+    alone = run_localization(
+        library, None, 1, NUM_STEPS, NUM_SEEDS, policy="task_switching", key=jax.random.key(5),
+        record=record, methods=methods,
+    )
+    both = full if record == "full" else final
+    names = [n for n in alone.data_vars]
+    assert names and set(names) <= set(both.data_vars)
+    assert ("btlt" in names) == ("btlt" in methods) and ("trivial_bayes" not in names)
+    for name in names:
+        np.testing.assert_array_equal(alone[name], both[name], err_msg=name)
+
+
+def test_a_method_left_out_is_not_computed(library):
+    # The compiled final-record loop of BTLT alone is smaller than the one of
+    # all four methods: XLA removed the others' running sums (at the time of
+    # writing 8,185 against 9,404 HLO lines at 14 tasks).
+    from btlt_ppl.learning import rollout
+
+    loc = rollout.make_localizer(library)
+    params, _ = rollout._target_params(library, library.world, 0)
+    keys = jax.random.split(jax.random.key(0), 2)
+
+    def size(methods):
+        lowered = rollout._batched_scan.lower(
+            keys, world=library.world, params=params, localizer=loc, q_values=jax.numpy.asarray(library.q_values),
+            num_steps=10, policy="random", epsilon=0.1, reward_key="pair", record="final", record_every=1,
+            active=None, methods=methods,
+        )
+        return sum("log" in line for line in lowered.compile().as_text().splitlines())
+
+    assert size(("btlt",)) < size(rollout.METHODS)
