@@ -97,18 +97,18 @@ class SuiteEntry:
 #: The report's suites, in report order. ``quick_seconds``: the warm quick
 #: report on an idle 2-core machine, one suite at a time (`btlt report --lanes 1`), each run alone.
 #: ``paper_seconds``: one cold `btlt report --profile paper` on that machine, idle, two lanes
-#: started longest first (stop 29: 18 min 45 s in all), so each beside another suite.
+#: started longest first (stop 29's last: 17 min 0 s in all), so each beside another suite.
 SUITES = (
-    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5, paper_seconds=64.4),
-    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6, paper_seconds=124.5),
-    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.7, paper_seconds=174.2),
-    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.2, paper_seconds=166.3),
-    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.6, paper_seconds=79.1),
-    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=3.9, paper_seconds=52.6),
-    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=19.2, paper_seconds=269.0),
-    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=9.7, paper_seconds=200.8),
-    SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=28.5, paper_seconds=379.0),
-    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=22.6, paper_seconds=704.1),
+    SuiteEntry("conjugacy", "btlt_ppl.validation.conjugacy", quick_seconds=7.5, paper_seconds=70.1),
+    SuiteEntry("sbc", "btlt_ppl.validation.sbc", runner=True, quick_seconds=10.6, paper_seconds=97.4),
+    SuiteEntry("slip", "btlt_ppl.validation.slip", runner=True, quick_seconds=27.7, paper_seconds=140.0),
+    SuiteEntry("thresholds", "btlt_ppl.validation.thresholds", runner=True, quick_seconds=18.2, paper_seconds=172.5),
+    SuiteEntry("calibration", "btlt_ppl.validation.calibration", reward_key=True, quick_seconds=10.6, paper_seconds=86.1),
+    SuiteEntry("similarity", "btlt_ppl.validation.similarity", quick_seconds=3.9, paper_seconds=47.8),
+    SuiteEntry("novelty", "btlt_ppl.validation.novelty", quick_seconds=19.2, paper_seconds=262.7),
+    SuiteEntry("transfer", "btlt_ppl.validation.transfer", quick_seconds=9.7, paper_seconds=161.4),
+    SuiteEntry("tracking", "btlt_ppl.validation.tracking", quick_seconds=28.5, paper_seconds=332.6),
+    SuiteEntry("active", "btlt_ppl.validation.active", quick_seconds=22.6, paper_seconds=635.1),
 )
 
 
