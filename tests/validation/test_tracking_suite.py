@@ -146,3 +146,17 @@ def test_segment_scores_are_summed_student_t_predictives_and_sequential_novel_up
             post[0][k], post[1][k] = (ta * th + r) / (ta + 1), ta + 1
             post[2][k], post[3][k] = al + 0.5, be + ta * (r - th) ** 2 / (2 * (ta + 1))
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+
+
+def test_pelt_breakpoints_prune_no_candidate_that_ruptures_keeps():
+    # A signal of many small shifts, found by search, on which pruning at half
+    # the penalty (a candidate dropped too early) changes the segmentation;
+    # PELT's rule keeps every start within one penalty of the best.
+    ruptures = pytest.importorskip("ruptures")
+    rng = np.random.default_rng(1)
+    dims, segments = int(rng.integers(1, 4)), int(rng.integers(3, 30))
+    cuts = np.sort(rng.choice(np.arange(20, 580), segments, replace=False))
+    level = rng.normal(size=(segments + 1, dims)) * rng.uniform(0.3, 2)
+    signal = level[np.searchsorted(cuts, np.arange(600), side="right")] + rng.normal(size=(600, dims))
+    want = ruptures.Pelt(custom_cost=ruptures.costs.CostL2(), min_size=10, jump=20).fit(signal).predict(pen=5.0)
+    assert tracking.pelt_breakpoints(signal, 5.0) == want
