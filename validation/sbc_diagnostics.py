@@ -140,21 +140,20 @@ _TAIL_STRIDE = 64
 _TAIL_SLACK = 1e-9
 
 
-def _smallest_tail(tail, bound) -> float:
+def _smallest_tail(tail, bound, size: int) -> float:
     r""":math:`\min_i` ``tail(i)`` over the grid, reading ``tail`` only in blocks whose ``bound`` can reach the minimum.
 
-    ``tail(idx)`` gives the exact tail probabilities at the indices ``idx``;
-    ``bound[b]`` is at most every value of block ``b`` (points
-    ``b * _TAIL_BLOCK`` to the next block). An exact minimum over every
+    ``tail(idx)`` gives the exact tail probabilities at the indices ``idx``
+    of a grid of ``size`` points; ``bound[b]`` is at most every value of block
+    ``b`` (points ``b * _TAIL_BLOCK`` to the next block). An exact minimum over every
     :data:`_TAIL_STRIDE`-th point bounds the answer from above; a block whose
     lower bound exceeds it cannot hold the minimum, so the minimum of the rest
     is the minimum of all, bit for bit.
     """
-    size = bound.size * _TAIL_BLOCK
     best = np.min(tail(np.arange(0, size, _TAIL_STRIDE)))
     blocks = np.flatnonzero(bound <= best + _TAIL_SLACK * abs(best))
     idx = (blocks[:, None] * _TAIL_BLOCK + np.arange(_TAIL_BLOCK)).ravel()
-    return np.min(tail(idx))
+    return np.min(tail(idx[idx < size]))
 
 
 def _simultaneous_level(num_values: int, prob: float, num_simulations: int, rng) -> float:
@@ -174,22 +173,22 @@ def _simultaneous_level(num_values: int, prob: float, num_simulations: int, rng)
     is 0 the upper tail is NaN and Python's ``min`` keeps the lower one.
     """
     x = np.arange(1, num_values) / num_values
-    pad = -x.size % _TAIL_BLOCK
     starts = np.arange(0, x.size, _TAIL_BLOCK)
     ends = np.minimum(starts + _TAIL_BLOCK, x.size) - 1
     gamma = np.empty(num_simulations)
     for i in range(num_simulations):
         sample = rng.uniform(0, 1, size=num_values)
         k = (compute_ecdf(sample, x) * num_values).astype(int)
-        # Padded with the last point's values, which the minimum already holds.
-        kp, xp = np.pad(k, (0, pad), mode="edge"), np.pad(x, (0, pad), mode="edge")
-        lower = _smallest_tail(lambda j: special.bdtr(kp[j], num_values, xp[j]), special.bdtr(k[starts], num_values, x[ends]))
+        lower = _smallest_tail(
+            lambda j: special.bdtr(k[j], num_values, x[j]), special.bdtr(k[starts], num_values, x[ends]), x.size
+        )
         if k[0] < 1:
             upper = np.nan
         else:
             upper = _smallest_tail(
-                lambda j: 1 - special.bdtr(kp[j] - 1, num_values, xp[j]),
+                lambda j: 1 - special.bdtr(k[j] - 1, num_values, x[j]),
                 1 - special.bdtr(k[ends] - 1, num_values, x[starts]),
+                x.size,
             )
         gamma[i] = 1 - 2 * min(lower, upper)
     return np.quantile(gamma, prob)

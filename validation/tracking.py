@@ -240,7 +240,11 @@ def _emissions(tracker: Tracker, keys, rewards):
     return jnp.concatenate([lib, novel[:, None]], axis=1)
 
 
-def pelt_breakpoints(signal, penalty: float, min_size: int = 10, jump: int = 20) -> list[int]:
+#: The hindsight PELT's minimum segment length and grid of candidate ends (steps).
+PELT_MIN_SIZE, PELT_JUMP = 10, 20
+
+
+def pelt_breakpoints(signal, penalty: float, min_size: int = PELT_MIN_SIZE, jump: int = PELT_JUMP) -> list[int]:
     r"""PELT's optimal segmentation of ``signal`` ``[T, d]`` under an :math:`\ell_2` mean-shift cost: the segment ends.
 
     Minimises :math:`\sum_j [C(x_{\tau_{j-1}:\tau_j}) + \beta]` over
@@ -252,9 +256,9 @@ def pelt_breakpoints(signal, penalty: float, min_size: int = 10, jump: int = 20)
     ends on every ``jump``-th step (and ``T``), each new candidate start the
     last ``jump`` multiple ``min_size`` before the end, ties to the earliest
     candidate. Its costs are summed in the same order, so the breakpoints are
-    ruptures' bit for bit (``tests/validation/test_tracking.py``), one
+    ruptures' bit for bit (``tests/validation/test_tracking_suite.py``), one
     vectorised step per end where ruptures makes a Python call per candidate:
-    about 5 times as fast at the paper profile's 20,000 steps.
+    10 times as fast in the quick profile's tracking suite (0.39 s against 3.9 s).
 
     Raises
     ------
@@ -263,9 +267,7 @@ def pelt_breakpoints(signal, penalty: float, min_size: int = 10, jump: int = 20)
         ``min_size`` or ``jump`` not an integer >= 1.
     """
     signal = np.asarray(signal, float)
-    for name, value in (("min_size", min_size), ("jump", jump)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    min_size, jump = check_count("min_size", min_size), check_count("jump", jump)
     if signal.ndim != 2 or signal.shape[0] < max(min_size, 2):
         raise ValueError(f"signal must be 2-D with at least {max(min_size, 2)} steps; got shape {signal.shape}")
     num_steps = signal.shape[0]
@@ -318,6 +320,8 @@ def _segment_scores(tracker: Tracker, emissions, keys, rewards, ends):
     cell_keys = jnp.asarray(np.pad(cells % tracker.num_keys, (0, pad)))
     values = np.asarray(_novel_log_marginals(tracker.novel_prior, cell_keys, stats))[: cells.size]
     novel = np.bincount(cells // tracker.num_keys, values, len(ends))
+    # One sum per segment, as the labels were always summed: np.add.reduceat
+    # over the segments rounds differently (2e-13 on a 20,000-step run).
     library = np.stack([emissions[a:b, :-1].sum(0) for a, b in zip(starts, ends)])
     return np.column_stack([library, novel])
 
@@ -514,7 +518,7 @@ def run(profile: str = "quick", seed: int = 0, progress: bool = True, **override
     sizes = _check_sizes(resolve_sizes(SIZES, profile, overrides))
     check_count("seed", seed, 0)
     settings = dict(profile=profile, seed=seed, policy="library_greedy", epsilon=EPSILON, num_runs=NUM_RUNS,
-                    novel_pool=NOVEL_POOL, reward_key="transition", pelt="l2 mean shift, min_size=10, jump=20", **sizes)
+                    novel_pool=NOVEL_POOL, reward_key="transition", pelt=f"l2 mean shift, min_size={PELT_MIN_SIZE}, jump={PELT_JUMP}", **sizes)
     nodes = {}
     for name, node in (("grid", _grid_node(sizes, seed)), ("sbc", sbc_node(sizes, seed))):
         node.attrs["settings"] = json.dumps({**settings, **result_settings(node)}, sort_keys=True)

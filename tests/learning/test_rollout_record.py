@@ -98,9 +98,10 @@ def test_a_method_computed_alone_gives_the_numbers_it_gives_beside_the_others(li
 
 
 def test_a_method_left_out_is_not_computed(library):
-    # The compiled final-record loop of BTLT alone is smaller than the one of
-    # all four methods: XLA removed the others' running sums (at the time of
-    # writing 8,185 against 9,404 HLO lines at 14 tasks).
+    # The compiled final-record loop of BTLT alone holds fewer logarithms than
+    # the one of all four methods: XLA removed the others' running sums (at
+    # the time of writing, for the benchmark's 14-task library, 580 against
+    # 728 HLO lines with a log, of 8,185 against 9,404 lines).
     from btlt_ppl.learning import rollout
 
     loc = rollout.make_localizer(library)
