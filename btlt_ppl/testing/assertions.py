@@ -192,8 +192,14 @@ def _estimates(draws: np.ndarray, statistic: str, prob):
         estimate = draws.std(axis=(0, 1), ddof=1)
     else:
         estimate = np.quantile(draws.reshape(-1, *draws.shape[2:]), prob, axis=0)
-    mcse = np.asarray(az.mcse(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
     ess = np.asarray(az.ess(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
+    if statistic == "mean":
+        # ArviZ's mean MCSE is sd / sqrt(ESS of the mean) with this very ESS
+        # (arviz_stats.base.diagnostics._mcse_mean); az.mcse would compute the
+        # ESS a second time, half of a 20,000-quantity test's 20 s.
+        mcse = draws.std(axis=(0, 1), ddof=1) / np.sqrt(ess)
+    else:
+        mcse = np.asarray(az.mcse(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
     return estimate, mcse, ess
 
 

@@ -16,10 +16,25 @@ def test_correct_sd_and_quantiles_pass_with_arviz_mcse():
     result = assert_matches_mcmc({"x": 1.0}, {"x": DRAWS}, sd={"x": 2.0}, quantiles=QUANTILES)
     assert result.names == ("x", "sd(x)", "q0.05(x)", "q0.5(x)", "q0.95(x)")
     # The MCSEs are ArviZ's, method by method.
+    np.testing.assert_allclose(result.mcse[0], az.mcse(DRAWS, method="mean"), rtol=1e-12)
     np.testing.assert_allclose(result.mcse[1], az.mcse(DRAWS, method="sd"))
     np.testing.assert_allclose(result.mcse[4], az.mcse(DRAWS, method="quantile", prob=0.95))
     np.testing.assert_allclose(result.estimate[1], DRAWS.std(ddof=1))
     np.testing.assert_allclose(result.estimate[4], np.quantile(DRAWS, 0.95))
+
+
+def test_mean_mcse_is_arvizs_on_autocorrelated_draws_of_every_element():
+    # The mean's MCSE is computed from the ESS it reports (one ESS pass, not
+    # two); it must still be az.mcse's, element by element, where the
+    # autocorrelation makes the ESS far below the number of draws.
+    rng = np.random.default_rng(12)
+    draws = np.zeros((3, 400, 2, 3))
+    for t in range(1, 400):
+        draws[:, t] = 0.9 * draws[:, t - 1] + rng.normal(size=(3, 2, 3))
+    result = mcmc_z_test({"x": np.zeros((2, 3))}, {"x": draws})
+    np.testing.assert_allclose(result.mcse, np.ravel(az.mcse(draws, method="mean")), rtol=1e-12)
+    np.testing.assert_allclose(result.ess, np.ravel(az.ess(draws, method="mean")), rtol=1e-12)
+    assert np.all(result.ess < 0.2 * draws.shape[0] * draws.shape[1])
 
 
 def test_a_sampler_with_the_right_mean_and_the_wrong_spread_passes_on_means_and_fails_on_sd():
