@@ -1,11 +1,14 @@
-"""The figures of transfer and similarity: the transfer learning curves and the BTLT-distance dendrograms, at tiny sizes."""
+"""The transfer figure at sizes other than tiny, and the sizes the figure modules refuse.
+
+The dendrogram figure's tiny result is tested in test_paper_figures.py, on the
+fixture that computes every figure once.
+"""
 
 import numpy as np
 import pytest
 
 from btlt_ppl.paper_figures import fig_dendrogram, fig_transfer
 from btlt_ppl.validation.results import load_result, result_settings
-from btlt_ppl.validation.similarity import adjusted_rand_index
 
 
 @pytest.fixture(scope="module")
@@ -27,19 +30,6 @@ def test_transfer_figure_saves_the_learning_curves_and_a_png(out):
     assert png.exists() and png.stat().st_size > 10_000
     assert list(ds.check.values) == [c.key for c in fig_transfer.claims(ds)]
     np.testing.assert_array_equal(ds.margin_over_scratch.sel(agent="scratch"), 0.0)
-
-
-def test_dendrogram_figure_recovers_the_two_centres_and_saves_a_png(out):
-    ds, png = _saved(fig_dendrogram, out)
-    assert {"fc_linkage", "fc_distance", "tc_linkage", "tc_label", "tc_ari"} <= set(ds.data_vars)
-    assert ds.fc_linkage.shape == (ds.sizes["fc_task"] - 1, 4)
-    assert png.exists() and png.stat().st_size > 10_000
-    assert bool(ds.check_passed.sel(check="dendrogram_two_centres"))
-    # Negative control: a claim read from shuffled labels must not reproduce.
-    rng = np.random.default_rng(0)
-    shuffled = adjusted_rand_index(rng.permutation(ds.tc_label.values), ds.tc_found_label.values)
-    worse = ds.assign(tc_ari=((), shuffled))
-    assert fig_dendrogram.claims(worse)[0].verdict != "yes"
 
 
 def test_figures_refuse_sizes_they_do_not_have(out):

@@ -9,9 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from btlt_ppl import cli
-from btlt_ppl.paper_figures import claims, common, fig4_task_switching
+from btlt_ppl.paper_figures import claims, common, fig4_task_switching, fig_dendrogram
 from btlt_ppl.paper_figures.claims import FIGURES, collect, render
 from btlt_ppl.validation.results import load_result, result_settings
+from btlt_ppl.validation.similarity import adjusted_rand_index
 
 #: The variables each figure's plot and claims read.
 EXPECTED = {
@@ -144,3 +145,17 @@ def test_transition_keys_figure_replays_both_keyings_into_ordered_quartiles(resu
     # At slip 0.1 the keyings score different statistics: the replays are not the same.
     pair, transition = (ds.p_true_quartiles.sel(reward_key=k).values for k in ("pair", "transition"))
     assert not np.allclose(pair, transition)
+
+
+def test_dendrogram_figure_recovers_the_two_centres_and_saves_a_png(results):
+    nc, png = results[1]["fig_dendrogram"]
+    ds = load_result(nc)
+    assert {"fc_linkage", "fc_distance", "tc_linkage", "tc_label", "tc_ari"} <= set(ds.data_vars)
+    assert ds.fc_linkage.shape == (ds.sizes["fc_task"] - 1, 4)
+    assert png.exists() and png.stat().st_size > 10_000
+    assert bool(ds.check_passed.sel(check="dendrogram_two_centres"))
+    # Negative control: a claim read from shuffled labels must not reproduce.
+    rng = np.random.default_rng(0)
+    shuffled = adjusted_rand_index(rng.permutation(ds.tc_label.values), ds.tc_found_label.values)
+    worse = ds.assign(tc_ari=((), shuffled))
+    assert fig_dendrogram.claims(worse)[0].verdict != "yes"
