@@ -74,6 +74,7 @@ def main() -> None:
 
     import jax
     import jax.monitoring
+    from common import python_gauge
 
     from btlt_ppl.cli import CACHE_MIN_COMPILE_SECONDS
     from btlt_ppl.report import build
@@ -128,6 +129,7 @@ def main() -> None:
         "suites": suites,
         "total": dict(total),
         "backend_share_of_cpu": total["backend"] / cpu if cpu else float("nan"),
+        "python_gauge_seconds": python_gauge(),
         "python": sys.version.split()[0],
         "jax": jax.__version__,
     }

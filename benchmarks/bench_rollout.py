@@ -48,6 +48,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from common import python_gauge
 from scipy.special import gammaln
 
 
@@ -115,6 +116,7 @@ def main() -> None:
         "dtype": "float64" if args.x64 else "float32",
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
+        "python_gauge_seconds": python_gauge(),
     }
     from btlt_ppl.learning.rollout import default_workers
 
@@ -193,6 +195,7 @@ HISTORY_FIGURES = (
     "pair_final_btlt_agent_steps_per_s",
     "numpy_agent_steps_per_s",
     "speedup_vs_numpy",
+    "python_gauge_seconds",
 )
 
 
@@ -203,7 +206,7 @@ def _history(path: Path, change: str, result: dict) -> list:
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
     ).stdout.strip()
     entry = {"change": change, "commit": commit or "unknown"}
-    entry.update({k: round(result[k], 1) for k in HISTORY_FIGURES if k in result})
+    entry.update({k: round(result[k], 2 if k == "python_gauge_seconds" else 1) for k in HISTORY_FIGURES if k in result})
     return history + [entry]
 
 

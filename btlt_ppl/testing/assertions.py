@@ -196,7 +196,7 @@ def _estimates(draws: np.ndarray, statistic: str, prob):
     if statistic == "mean":
         # ArviZ's mean MCSE is sd / sqrt(ESS of the mean) with this very ESS
         # (arviz_stats.base.diagnostics._mcse_mean); az.mcse would compute the
-        # ESS a second time, half of a 20,000-quantity test's 20 s.
+        # ESS a second time (20,000 quantities: 16.1 s against 34.6 s, stop 30).
         mcse = draws.std(axis=(0, 1), ddof=1) / np.sqrt(ess)
     else:
         mcse = np.asarray(az.mcse(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
