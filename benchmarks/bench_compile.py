@@ -76,13 +76,11 @@ def main() -> None:
     import jax.monitoring
     from common import python_gauge
 
-    from btlt_ppl.cli import CACHE_MIN_COMPILE_SECONDS
+    from btlt_ppl import cli
     from btlt_ppl.report import build
 
-    # What the CLI's callback sets up (btlt_ppl.cli.main).
-    jax.config.update("jax_enable_x64", True)
-    jax.config.update("jax_compilation_cache_dir", str(cache))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
+    # The CLI's own set-up: float64, and its compilation cache (here $JAX_COMPILATION_CACHE_DIR) and threshold.
+    cli.main(no_cache=False)
 
     events, spans = [], []
     jax.monitoring.register_event_duration_secs_listener(

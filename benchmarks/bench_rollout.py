@@ -186,17 +186,17 @@ def main() -> None:
     print(json.dumps(result, indent=2))
 
 
-#: The figures a history entry keeps.
-HISTORY_FIGURES = (
-    "pair_agent_steps_per_s",
-    "pair_final_agent_steps_per_s",
-    "pair_final_one_worker_agent_steps_per_s",
-    "transition_agent_steps_per_s",
-    "pair_final_btlt_agent_steps_per_s",
-    "numpy_agent_steps_per_s",
-    "speedup_vs_numpy",
-    "python_gauge_seconds",
-)
+#: The figures a history entry keeps, with the decimals it rounds each to.
+HISTORY_FIGURES = {
+    "pair_agent_steps_per_s": 1,
+    "pair_final_agent_steps_per_s": 1,
+    "pair_final_one_worker_agent_steps_per_s": 1,
+    "transition_agent_steps_per_s": 1,
+    "pair_final_btlt_agent_steps_per_s": 1,
+    "numpy_agent_steps_per_s": 1,
+    "speedup_vs_numpy": 1,
+    "python_gauge_seconds": 2,
+}
 
 
 def _history(path: Path, change: str, result: dict) -> list:
@@ -206,7 +206,7 @@ def _history(path: Path, change: str, result: dict) -> list:
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
     ).stdout.strip()
     entry = {"change": change, "commit": commit or "unknown"}
-    entry.update({k: round(result[k], 2 if k == "python_gauge_seconds" else 1) for k in HISTORY_FIGURES if k in result})
+    entry.update({k: round(result[k], digits) for k, digits in HISTORY_FIGURES.items() if k in result})
     return history + [entry]
 
 

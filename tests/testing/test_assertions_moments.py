@@ -16,6 +16,7 @@ def test_correct_sd_and_quantiles_pass_with_arviz_mcse():
     result = assert_matches_mcmc({"x": 1.0}, {"x": DRAWS}, sd={"x": 2.0}, quantiles=QUANTILES)
     assert result.names == ("x", "sd(x)", "q0.05(x)", "q0.5(x)", "q0.95(x)")
     # The MCSEs are ArviZ's, method by method.
+    # rtol 1e-12: the same formula, its float64 sums taken in another order (1.9e-15 measured at stop 30).
     np.testing.assert_allclose(result.mcse[0], az.mcse(DRAWS, method="mean"), rtol=1e-12)
     np.testing.assert_allclose(result.mcse[1], az.mcse(DRAWS, method="sd"))
     np.testing.assert_allclose(result.mcse[4], az.mcse(DRAWS, method="quantile", prob=0.95))
@@ -32,6 +33,7 @@ def test_mean_mcse_is_arvizs_on_autocorrelated_draws_of_every_element():
     for t in range(1, 400):
         draws[:, t] = 0.9 * draws[:, t - 1] + rng.normal(size=(3, 2, 3))
     result = mcmc_z_test({"x": np.zeros((2, 3))}, {"x": draws})
+    # rtol 1e-12: float64 rounding of sums in another order, as above.
     np.testing.assert_allclose(result.mcse, np.ravel(az.mcse(draws, method="mean")), rtol=1e-12)
     np.testing.assert_allclose(result.ess, np.ravel(az.ess(draws, method="mean")), rtol=1e-12)
     assert np.all(result.ess < 0.2 * draws.shape[0] * draws.shape[1])
