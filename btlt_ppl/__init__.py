@@ -20,7 +20,7 @@ runners and the tests turn on float64.
 import importlib as _importlib
 import warnings as _warnings
 
-from btlt_ppl import _compat
+from btlt_ppl import _compat, _threefry
 from btlt_ppl.envs import GridWorld, GridWorldEnv  # registers btlt/GridWorld-v0 with Gymnasium
 from btlt_ppl.envs.grid import EnvParams
 from btlt_ppl.envs.suites import TaskSuite, four_corner_suite, single_goal_suite, two_goal_suite
@@ -29,6 +29,7 @@ from btlt_ppl.learning.library import TaskLibrary, build_library
 from btlt_ppl.learning.rollout import make_localizer, replay, run_localization
 
 _compat.install()
+_threefry.install()  # XLA:CPU lowers Threefry unrolled: the same bits, a faster rollout
 
 __version__ = "0.1.0"
 

@@ -369,7 +369,10 @@ class GridWorld:
         """
         active = jnp.broadcast_to(params.goal_active, (self.num_goals,))
         num_free = self.num_cells - jnp.sum(active)
-        rank = jax.random.randint(key, (), 0, num_free * NUM_HEADINGS)
+        # Each random draw is materialised once (optimization_barrier): XLA would
+        # otherwise copy its Threefry hash into every fusion that reads it, and
+        # a rollout step computed the start's draw once per state field.
+        rank = jax.lax.optimization_barrier(jax.random.randint(key, (), 0, num_free * NUM_HEADINGS))
         cell, heading = rank // NUM_HEADINGS, rank % NUM_HEADINGS
         # The rank-th free cell: walk the excluded cells in increasing order and
         # skip each one at or below the running index (one draw, no G-long logits).
@@ -417,15 +420,15 @@ class GridWorld:
             raise ValueError(f"action must be in [0, {NUM_ACTIONS}); got {action!r}")
         key_slip, key_goal = jax.random.split(key)
         slip = params.slip
-        u = jax.random.uniform(key_slip, dtype=slip.dtype)
+        # The draws are materialised once, as in reset().
+        u = jax.lax.optimization_barrier(jax.random.uniform(key_slip, dtype=slip.dtype))
         is_move = action >= FORWARD
         outcome = jnp.where(
             is_move, jnp.where(u < slip / 2, 1, jnp.where(u < slip, 2, 0)), 0
         ).astype(jnp.int32)
         result = self.outcome(state.x, state.y, state.heading, action, outcome, params)
-        goal_draw = params.goal_mean + params.goal_std * jax.random.normal(
-            key_goal, dtype=params.goal_mean.dtype
-        )
+        noise = jax.lax.optimization_barrier(jax.random.normal(key_goal, dtype=params.goal_mean.dtype))
+        goal_draw = params.goal_mean + params.goal_std * noise
         reward = (
             WALL_REWARD * result.hit_wall
             + BACKWARD_REWARD * result.is_backward

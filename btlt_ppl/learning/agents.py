@@ -99,7 +99,9 @@ def value_iteration(world: GridWorld, params: EnvParams, gamma=0.95, num_iters: 
 
 def random_action(key):
     """A uniformly random action in ``{0, 1, 2, 3}`` (random exploration)."""
-    return jax.random.randint(key, (), 0, NUM_ACTIONS)
+    # Materialised once: XLA would otherwise recompute the draw's hash in
+    # every fusion that reads the action (btlt_ppl.envs.grid.GridWorld.reset).
+    return jax.lax.optimization_barrier(jax.random.randint(key, (), 0, NUM_ACTIONS))
 
 
 def greedy_action(q, obs, key, epsilon=0.0):
@@ -121,8 +123,9 @@ def greedy_action(q, obs, key, epsilon=0.0):
     key_explore, key_random, key_tie = jax.random.split(key, 3)
     row = q[obs]
     tie_logits = jnp.where(row == jnp.max(row), 0.0, -jnp.inf)
-    greedy = jax.random.categorical(key_tie, tie_logits)
-    explore = jax.random.uniform(key_explore) < epsilon
+    # Each draw is materialised once, as in random_action.
+    greedy = jax.lax.optimization_barrier(jax.random.categorical(key_tie, tie_logits))
+    explore = jax.lax.optimization_barrier(jax.random.uniform(key_explore)) < epsilon
     return jnp.where(explore, random_action(key_random), greedy).astype(jnp.int32)
 
 

@@ -1,0 +1,88 @@
+r"""XLA:CPU lowers JAX's Threefry hash unrolled, as JAX lowers it on every other backend.
+
+Every ``jax.random`` draw of the default PRNG hashes counters with
+Threefry-2x32 (Salmon et al., *Parallel random numbers: as easy as 1, 2, 3*,
+SC 2011): 20 rounds :math:`x_0 \leftarrow x_0 + x_1,\ x_1 \leftarrow
+(x_1 \lll r) \oplus x_0` with the rotations :math:`r` of
+:data:`ROTATIONS`, and after every fourth round the key schedule
+:math:`k_2 = k_0 \oplus k_1 \oplus \mathtt{0x1BD11BDA}` injected with the
+block number. JAX lowers the primitive (``jax.extend.random.threefry2x32_p``)
+unrolled on GPU and TPU, and on the CPU as a rolled loop of five blocks of
+four rounds, which keeps large programs small. In a rollout that loop is the
+step's cost: a world step draws its action, its outcome, its reward and a
+reset start, and each draw and key split is a ``while`` loop of its own,
+five trips of 128 seeds each, which XLA cannot fuse with anything around it.
+
+:func:`install` registers the unrolled lowering for the CPU. It is the same
+``uint32`` arithmetic in the same order, so every key and every draw keeps its
+bits (``tests/test_threefry.py`` checks Random123's known answers, and the draws and
+a rollout against JAX's own rolled lowering in a fresh process). Measured on
+this 2-core machine (``benchmarks/bench_rollout.py``'s BTLT-alone
+final-record rollout, 256 seeds x 2,000 steps, float32): 3.7M agent-steps/s
+against 2.9-3.0M rolled, and its program compiles in 4.6-4.9 s against 5.2-5.8 s.
+
+``import btlt_ppl`` calls :func:`install`; it applies to every program the
+process lowers afterwards, the user's own too (same bits). Set the
+environment variable ``BTLT_THREEFRY=rolled`` before the import to keep JAX's
+rolled loop.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+#: Threefry-2x32's rotation constants: rounds 1-4, 9-12 and 17-20 use the
+#: first row, rounds 5-8 and 13-16 the second.
+ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+#: The key schedule's parity constant.
+PARITY = 0x1BD11BDA
+#: ``BTLT_THREEFRY``'s values.
+CHOICES = ("unrolled", "rolled")
+
+_installed = False
+
+
+def _rotate_left(x, d: int):
+    return (x << np.uint32(d)) | (x >> np.uint32(32 - d))
+
+
+def threefry2x32_unrolled(key1, key2, x1, x2):
+    """Threefry-2x32 with 20 rounds on ``uint32`` arrays, unrolled: ``(x1, x2)`` hashed under the key ``(key1, key2)``."""
+    ks = (key1, key2, key1 ^ key2 ^ np.uint32(PARITY))
+    x0, x1 = x1 + ks[0], x2 + ks[1]
+    for block in range(5):
+        for r in ROTATIONS[block % 2]:
+            x0 = x0 + x1
+            x1 = _rotate_left(x1, r) ^ x0
+        x0 = x0 + ks[(block + 1) % 3]
+        x1 = x1 + ks[(block + 2) % 3] + np.uint32(block + 1)
+    return x0, x1
+
+
+def install() -> bool:
+    """Register :func:`threefry2x32_unrolled` as the CPU lowering of ``threefry2x32_p``; True when it is in place.
+
+    Idempotent. Does nothing when ``BTLT_THREEFRY`` is ``"rolled"``.
+
+    Raises
+    ------
+    ValueError
+        When ``BTLT_THREEFRY`` is set to something other than ``"unrolled"`` or ``"rolled"``.
+    """
+    global _installed
+    choice = os.environ.get("BTLT_THREEFRY", "unrolled")
+    if choice not in CHOICES:
+        raise ValueError(f"BTLT_THREEFRY must be one of {CHOICES}; got {choice!r}")
+    if choice == "rolled" or _installed:
+        return _installed
+    from jax.extend.random import threefry2x32_p
+    from jax.interpreters import mlir
+
+    # An out-of-line function, as JAX emits its unrolled lowering elsewhere:
+    # one body per shape, called where the same shapes come back.
+    rule = mlir.lower_fun(lambda *args: threefry2x32_unrolled(*args), multiple_results=True)
+    mlir.register_lowering(threefry2x32_p, rule, platform="cpu")
+    _installed = True
+    return True
