@@ -8,18 +8,24 @@ SC 2011): 20 rounds :math:`x_0 \leftarrow x_0 + x_1,\ x_1 \leftarrow
 :math:`k_2 = k_0 \oplus k_1 \oplus \mathtt{0x1BD11BDA}` injected with the
 block number. JAX lowers the primitive (``jax.extend.random.threefry2x32_p``)
 unrolled on GPU and TPU, and on the CPU as a rolled loop of five blocks of
-four rounds, which keeps large programs small. In a rollout that loop is the
-step's cost: a world step draws its action, its outcome, its reward and a
+four rounds, which keeps large programs small. In a rollout those loops are
+a large part of the step: a world step draws its action, its outcome, its reward and a
 reset start, and each draw and key split is a ``while`` loop of its own,
 five trips of 128 seeds each, which XLA cannot fuse with anything around it.
 
 :func:`install` registers the unrolled lowering for the CPU. It is the same
 ``uint32`` arithmetic in the same order, so every key and every draw keeps its
-bits (``tests/test_threefry.py`` checks Random123's known answers, and the draws and
-a rollout against JAX's own rolled lowering in a fresh process). Measured on
-this 2-core machine (``benchmarks/bench_rollout.py``'s BTLT-alone
-final-record rollout, 256 seeds x 2,000 steps, float32): 3.7M agent-steps/s
-against 2.9-3.0M rolled, and its program compiles in 4.6-4.9 s against 5.2-5.8 s.
+bits (``tests/test_threefry.py`` checks Random123's known answers, and every
+kind of draw against JAX's own rolled lowering in a fresh process). Unrolled,
+a draw is an elementwise chain that XLA copies into every fusion that reads
+it (up to fifteen hashes a step for four draws), so the world and the agents
+materialise each draw once
+(``jax.lax.optimization_barrier`` in :mod:`btlt_ppl.envs.grid` and
+:mod:`btlt_ppl.learning.agents`). Together, on this 2-core machine (stop 32,
+256 seeds x 2,000 steps, float32, best of 8): BTLT alone with the final
+record steps at 4.1-4.3M agent-steps/s against 2.7-3.1M, all four methods at
+3.1-3.2M against 2.2-2.5M, and a 14-task library compiles and runs about a
+fifth faster; the quick report's 248 result variables are unchanged bit for bit.
 
 ``import btlt_ppl`` calls :func:`install`; it applies to every program the
 process lowers afterwards, the user's own too (same bits). Set the
