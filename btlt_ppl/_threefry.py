@@ -86,8 +86,9 @@ def install() -> bool:
     from jax.extend.random import threefry2x32_p
     from jax.interpreters import mlir
 
-    # An out-of-line function, as JAX emits its unrolled lowering elsewhere:
-    # one body per shape, called where the same shapes come back.
+    # Emitted inline, as the CPU's rolled rule is (JAX emits its unrolled rule
+    # out of line elsewhere; on the CPU that was no faster: 3.39-3.46M
+    # agent-steps/s against 2.96-3.55M inline, in the noise).
     rule = mlir.lower_fun(lambda *args: threefry2x32_unrolled(*args), multiple_results=True)
     mlir.register_lowering(threefry2x32_p, rule, platform="cpu")
     _installed = True
