@@ -10,8 +10,8 @@ block number. JAX lowers the primitive (``jax.extend.random.threefry2x32_p``)
 unrolled on GPU and TPU, and on the CPU as a rolled loop of five blocks of
 four rounds, which keeps large programs small. In a rollout those loops are
 a large part of the step: a world step draws its action, its outcome, its reward and a
-reset start, and each draw and key split is a ``while`` loop of its own,
-five trips of 128 seeds each, which XLA cannot fuse with anything around it.
+reset start, and each draw and key split is a ``while`` loop of its own
+(five trips, each over the chunk's 128 seeds), which XLA fuses with nothing.
 
 :func:`install` registers the unrolled lowering for the CPU. It is the same
 ``uint32`` arithmetic in the same order, so every key and every draw keeps its
@@ -89,7 +89,7 @@ def install() -> bool:
     # Emitted inline, as the CPU's rolled rule is (JAX emits its unrolled rule
     # out of line elsewhere; on the CPU that was no faster: 3.39-3.46M
     # agent-steps/s against 2.96-3.55M inline, in the noise).
-    rule = mlir.lower_fun(lambda *args: threefry2x32_unrolled(*args), multiple_results=True)
+    rule = mlir.lower_fun(threefry2x32_unrolled, multiple_results=True)
     mlir.register_lowering(threefry2x32_p, rule, platform="cpu")
     _installed = True
     return True
