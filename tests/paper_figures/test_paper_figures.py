@@ -33,13 +33,19 @@ EXPECTED = {
 COMMITTED = Path(claims.__file__).parent
 
 
+#: Sizes other than the tiny profile's, for figures whose override is tested
+#: here: the transfer figure at 300 localization + 800 learning steps (11
+#: windows of 100) and 4 seeds, a quarter of its tiny run's work.
+OVERRIDES = {"fig_transfer": {"num_steps": 800, "num_seeds": 4}}
+
+
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     out = tmp_path_factory.mktemp("figures")
     paths = {}
     for name in FIGURES:
         module = import_module(f"btlt_ppl.paper_figures.{name}")
-        nc = module.compute("tiny", 0, out)
+        nc = module.compute("tiny", 0, out, **OVERRIDES.get(name, {}))
         paths[name] = (nc, module.plot(nc, out))
     claims.write(out)
     return out, paths
@@ -159,3 +165,12 @@ def test_dendrogram_figure_recovers_the_two_centres_and_saves_a_png(results):
     shuffled = adjusted_rand_index(rng.permutation(ds.tc_label.values), ds.tc_found_label.values)
     worse = ds.assign(tc_ari=((), shuffled))
     assert fig_dendrogram.claims(worse)[0].verdict != "yes"
+
+
+def test_transfer_figure_honours_its_size_overrides(results):
+    _, paths = results
+    ds = load_result(paths["fig_transfer"][0])
+    assert ds.learning_curve.sizes == {"kind": 2, "target": 4, "agent": 4, "seed": 4, "window": 11}
+    assert result_settings(ds)["num_learn_steps"] == 800
+    assert "auto_source_rank" in ds.data_vars
+    np.testing.assert_array_equal(ds.margin_over_scratch.sel(agent="scratch"), 0.0)
