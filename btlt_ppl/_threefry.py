@@ -47,14 +47,11 @@ PARITY = 0x1BD11BDA
 #: ``BTLT_THREEFRY``'s values.
 CHOICES = ("unrolled", "rolled")
 
-#: The lowering of :func:`use`: JAX's rolled rule until :func:`install` or :func:`use` registers this module's.
-_choice = "rolled"
-#: This module's rules by choice, once registered.
-_RULES: dict = {}
+_installed = False
 
 
-def _rotate_left(x, d):
-    return (x << d) | (x >> (np.uint32(32) - d))
+def _rotate_left(x, d: int):
+    return (x << np.uint32(d)) | (x >> np.uint32(32 - d))
 
 
 def threefry2x32_unrolled(key1, key2, x1, x2):
@@ -64,97 +61,35 @@ def threefry2x32_unrolled(key1, key2, x1, x2):
     for block in range(5):
         for r in ROTATIONS[block % 2]:
             x0 = x0 + x1
-            x1 = _rotate_left(x1, np.uint32(r)) ^ x0
+            x1 = _rotate_left(x1, r) ^ x0
         x0 = x0 + ks[(block + 1) % 3]
         x1 = x1 + ks[(block + 2) % 3] + np.uint32(block + 1)
     return x0, x1
 
 
-def threefry2x32_rolled(key1, key2, x1, x2):
-    """:func:`threefry2x32_unrolled` as JAX's CPU rule computes it: a ``fori_loop`` over the five blocks of four rounds.
-
-    The loop carries the key schedule and the two rows of rotations, and
-    turns both by one place per block, so every trip is the same code.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    ks = (key1, key2, key1 ^ key2 ^ np.uint32(PARITY))
-
-    def block(i, state):
-        x0, x1, ks, rotations = state
-        for j in range(4):
-            x0 = x0 + x1
-            x1 = _rotate_left(x1, rotations[0][j]) ^ x0
-        x0 = x0 + ks[0]
-        x1 = x1 + ks[1] + (i + 1).astype(jnp.uint32)
-        return x0, x1, ks[1:] + ks[:1], rotations[1:] + rotations[:1]
-
-    rotations = tuple(jnp.asarray(row, jnp.uint32) for row in ROTATIONS)
-    x0, x1, _, _ = jax.lax.fori_loop(0, 5, block, (x1 + ks[0], x2 + ks[1], ks[1:] + ks[:1], rotations))
-    return x0, x1
-
-
-def _rule(ctx, *args):
-    """The CPU lowering of ``threefry2x32_p``: the rule of the current :func:`use` choice."""
-    return _RULES[_choice](ctx, *args)
-
-
 def install() -> bool:
-    """Register this module's CPU lowering of ``threefry2x32_p`` (:func:`threefry2x32_unrolled`); True when it is registered.
+    """Register :func:`threefry2x32_unrolled` as the CPU lowering of ``threefry2x32_p``; True when it is in place.
 
-    Idempotent. Does nothing when ``BTLT_THREEFRY`` is ``"rolled"``: JAX's
-    own rolled rule stays.
+    Idempotent. Does nothing when ``BTLT_THREEFRY`` is ``"rolled"``.
 
     Raises
     ------
     ValueError
         When ``BTLT_THREEFRY`` is set to something other than ``"unrolled"`` or ``"rolled"``.
     """
+    global _installed
     choice = os.environ.get("BTLT_THREEFRY", "unrolled")
     if choice not in CHOICES:
         raise ValueError(f"BTLT_THREEFRY must be one of {CHOICES}; got {choice!r}")
-    if choice == "unrolled" and not _RULES:
-        use("unrolled")
-    return bool(_RULES)
+    if choice == "rolled" or _installed:
+        return _installed
+    from jax.extend.random import threefry2x32_p
+    from jax.interpreters import mlir
 
-
-def use(choice: str) -> str:
-    """Lower the CPU programs compiled from now on with ``choice``, ``"unrolled"`` or ``"rolled"``; returns the previous choice.
-
-    ``"rolled"`` is :func:`threefry2x32_rolled` once this module's rule is
-    registered, else JAX's own rule. The suite's level-0 run (``pytest``
-    without ``-m slow``) uses it: LLVM's level-0 code for the unrolled hash is
-    slow, and the run took 8 min 30 s against 7 min 12 s rolled (stop 32, one
-    clone, back to back). When the choice changes, JAX's in-memory caches are
-    cleared (``jax.clear_caches``), so no program lowered the other way is
-    reused; the bits are the same either way.
-
-    Raises
-    ------
-    ValueError
-        When ``choice`` is not one of :data:`CHOICES`.
-    """
-    global _choice
-    if choice not in CHOICES:
-        raise ValueError(f"choice must be one of {CHOICES}; got {choice!r}")
-    previous = _choice
-    if choice == previous:
-        return previous
-    if not _RULES:
-        from jax.extend.random import threefry2x32_p
-        from jax.interpreters import mlir
-
-        # Emitted inline, as the CPU's rolled rule is (JAX emits its unrolled
-        # rule out of line elsewhere; on the CPU that was no faster: 3.39-3.46M
-        # agent-steps/s against 2.96-3.55M inline, in the noise).
-        _RULES.update(
-            unrolled=mlir.lower_fun(threefry2x32_unrolled, multiple_results=True),
-            rolled=mlir.lower_fun(threefry2x32_rolled, multiple_results=True),
-        )
-        mlir.register_lowering(threefry2x32_p, _rule, platform="cpu")
-    _choice = choice
-    import jax
-
-    jax.clear_caches()
-    return previous
+    # Emitted inline, as the CPU's rolled rule is (JAX emits its unrolled rule
+    # out of line elsewhere; on the CPU that was no faster: 3.39-3.46M
+    # agent-steps/s against 2.96-3.55M inline, in the noise).
+    rule = mlir.lower_fun(threefry2x32_unrolled, multiple_results=True)
+    mlir.register_lowering(threefry2x32_p, rule, platform="cpu")
+    _installed = True
+    return True

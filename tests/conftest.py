@@ -85,14 +85,6 @@ def pytest_configure(config):
         if xla_bridge.backends_are_initialized():  # too late: the flag would not apply
             return
         os.environ["XLA_FLAGS"] = f"{flags} {FAST_COMPILE_FLAG}".strip()
-        # LLVM's level-0 code for the unrolled Threefry hash is slow: this run
-        # took 8 min 30 s unrolled against 7 min 12 s rolled (stop 32, one
-        # clone, back to back). The same bits either way (tests/test_threefry.py);
-        # the environment variable carries the choice to subprocesses and
-        # notebook kernels.
-        from btlt_ppl import _threefry
-
-        _threefry.use(os.environ.setdefault("BTLT_THREEFRY", "rolled"))
 
 
 def pytest_report_header(config):

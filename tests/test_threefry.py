@@ -1,8 +1,7 @@
 """The unrolled CPU lowering of JAX's Threefry hash (btlt_ppl._threefry): Random123's known answers, and JAX's own bits.
 
 ``import btlt_ppl`` registers it; ``BTLT_THREEFRY=rolled`` keeps JAX's rolled
-loop, and ``_threefry.use`` switches between the module's two rules (the
-suite's level-0 run lowers rolled: ``tests/conftest.py``). The reference for the hash is Random123's published known-answer
+loop. The reference for the hash is Random123's published known-answer
 vectors; the reference for every draw the package makes is JAX's own rolled
 lowering, run in a fresh process.
 """
@@ -36,10 +35,7 @@ import jax
 import numpy as np
 jax.config.update("jax_enable_x64", True)
 import btlt_ppl
-from btlt_ppl import _threefry
 
-if len(sys.argv) > 2:
-    _threefry.use(sys.argv[2])
 key = jax.random.key(7)
 keys = jax.random.split(key, 6)
 out = {
@@ -60,67 +56,38 @@ np.savez(sys.argv[1], **{k: np.asarray(v) for k, v in out.items()})
 """
 
 
-@pytest.fixture
-def lowering():
-    """``lowering(choice)``: lower with ``choice`` for the rest of the test, then go back to the run's choice."""
-    previous = []
-
-    def use(choice):
-        previous.append(_threefry.use(choice))
-
-    yield use
-    if previous:
-        _threefry.use(previous[0])
-
-
-def test_import_installs_the_unrolled_lowering_which_has_no_loop(lowering, monkeypatch):
-    monkeypatch.delenv("BTLT_THREEFRY", raising=False)
-    assert _threefry.install()  # import btlt_ppl registered it; a second call keeps it
-    lowering("unrolled")  # the suite's level-0 run lowers rolled (tests/conftest.py)
+def test_the_unrolled_lowering_is_in_place_and_has_no_loop():
+    assert _threefry.install()  # import btlt_ppl installed it; a second call keeps it
     text = jax.jit(lambda k: jax.random.split(k, 3)).lower(jax.random.key(0)).compile().as_text()
     assert "while" not in text
-    lowering("rolled")  # and the module's rolled rule is a loop
-    text = jax.jit(lambda k: jax.random.split(k, 3)).lower(jax.random.key(0)).compile().as_text()
-    assert "while" in text
 
 
-@pytest.mark.parametrize("choice", _threefry.CHOICES)
 @pytest.mark.parametrize(("key", "count", "expected"), KAT)
-def test_hash_gives_random123s_known_answers(key, count, expected, choice, lowering):
-    lowering(choice)
+def test_hash_gives_random123s_known_answers(key, count, expected):
     key, count = np.array(key, np.uint32), np.array(count, np.uint32)
     assert [int(x) for x in jax.jit(threefry_2x32)(key, count)] == list(expected)
     # The function itself, on NumPy arrays.
-    if choice == "unrolled":
-        x0, x1 = _threefry.threefry2x32_unrolled(key[:1], key[1:], count[:1], count[1:])
-        assert (int(x0[0]), int(x1[0])) == expected
+    x0, x1 = _threefry.threefry2x32_unrolled(key[:1], key[1:], count[:1], count[1:])
+    assert (int(x0[0]), int(x1[0])) == expected
 
 
 def test_every_kind_of_draw_keeps_jaxs_rolled_bits(tmp_path):
     saved = {}
-    # (BTLT_THREEFRY, the use() choice after the import): unrolled, JAX's own
-    # rolled rule, and this module's rolled rule.
-    runs = {"unrolled": ("unrolled",), "rolled": ("rolled",), "module_rolled": ("unrolled", "rolled")}
-    for name, (env_choice, *use) in runs.items():
-        path = tmp_path / f"{name}.npz"
-        env = {**os.environ, "BTLT_THREEFRY": env_choice}
-        command = [sys.executable, "-c", DRAWS, str(path), *use]
-        result = subprocess.run(command, env=env, capture_output=True, text=True)
+    for choice in _threefry.CHOICES:
+        path = tmp_path / f"{choice}.npz"
+        env = {**os.environ, "BTLT_THREEFRY": choice}
+        result = subprocess.run([sys.executable, "-c", DRAWS, str(path)], env=env, capture_output=True, text=True)
         assert result.returncode == 0, result.stderr
-        saved[name] = dict(np.load(path))
-    rolled = saved.pop("rolled")
-    # The processes did lower differently: JAX's rolled loop, none, and a loop.
-    assert rolled.pop("while_in_split")
-    assert not saved["unrolled"].pop("while_in_split") and saved["module_rolled"].pop("while_in_split")
-    for run, draws in saved.items():
-        assert draws.keys() == rolled.keys()
-        for name in rolled:
-            np.testing.assert_array_equal(draws[name], rolled[name], err_msg=f"{run}: {name}")
+        saved[choice] = dict(np.load(path))
+    unrolled, rolled = saved["unrolled"], saved["rolled"]
+    # The two processes did lower differently: JAX's rolled loop, and none.
+    assert rolled.pop("while_in_split") and not unrolled.pop("while_in_split")
+    assert unrolled.keys() == rolled.keys()
+    for name in rolled:
+        np.testing.assert_array_equal(unrolled[name], rolled[name], err_msg=name)
 
 
 def test_an_unknown_choice_is_refused_by_name(monkeypatch):
     monkeypatch.setenv("BTLT_THREEFRY", "fast")
     with pytest.raises(ValueError, match="BTLT_THREEFRY must be one of"):
         _threefry.install()
-    with pytest.raises(ValueError, match="choice must be one of"):
-        _threefry.use("fast")
