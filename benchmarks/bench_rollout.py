@@ -7,7 +7,7 @@ incremental BTLT, Trivial Bayes, MSE and novelty test in one jitted scan
 vmapped over seeds, including the recorded per-step posteriors. Target:
 >= 1e6 agent-steps/s. Issue 10: the transition-keyed rollout must stay
 within 1.5x the pair-keyed one, so both run here, each the best of
-``--repeats`` timed calls after one compiling call, and ``ratio`` is
+``--repeats`` timed calls (see below), and ``ratio`` is
 pair / transition throughput.
 
 Issue 19, in the same run: the pair-keyed rollout with ``record="final"``
@@ -15,8 +15,11 @@ Issue 19, in the same run: the pair-keyed rollout with ``record="final"``
 beside the full record, and a plain per-step numpy loop: one agent on the
 exact outcome model of the same task (:func:`~btlt_ppl.envs.exact.reward_outcomes`),
 Welford statistics, and BTLT recomputed over every visited pair after each
-step, as a reader would first write it, timed before the rollouts and,
-like them, the best of ``--repeats`` calls. ``speedup_vs_numpy`` divides the
+step, as a reader would first write it. ``--repeats`` rounds each time
+the numpy loop and then every rollout once (after one compiling call each),
+and each figure is the best of its rounds, so that the machine's drift
+reaches every figure alike; ``speedup_vs_numpy_per_round`` lists the
+ratio within each round. ``speedup_vs_numpy`` divides the
 fastest rollout's agent-steps/s by the numpy loop's: since stop 29 that is
 ``pair_final_btlt``, the final-record rollout of BTLT alone (``methods=("btlt",)``:
 the statistics, BTLT and the novelty test, the numpy loop's work and more);
@@ -120,14 +123,20 @@ def main() -> None:
     from btlt_ppl.learning.rollout import default_workers
 
     result["workers"] = default_workers()
-    # The numpy loop first, the best of ``repeats`` like the rollouts: timed
-    # once after them, it ran at 2.6-2.8k steps/s against 4.4-5.2k alone in a
-    # fresh process (stop 27), slowed by what the rollouts leave running, so
-    # the ratio came out 1.9 times too high.
-    libraries = {"pair": build_library(suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key="pair")}
-    numpy_speed = max(
-        numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps) for _ in range(args.repeats)
-    )
+    # ``repeats`` rounds, each timing the numpy loop and then every rollout
+    # once, and each figure is the best of its rounds: this machine's speed
+    # drifts by up to 2x within minutes (stop 32: a slow phase began after the
+    # numpy loop had been timed, and every rollout came out a third slower),
+    # and a round-robin lets every figure sample the same stretch of time.
+    # Stop 27 saw the numpy loop slowed by what the rollouts left running
+    # (2.6-2.8k steps/s after them against 4.4-5.2k alone); stop 33 no
+    # longer did: 3.0k-3.7k right after a rollout, 3.6k-3.7k alone.
+    libraries = {
+        reward_key: build_library(
+            suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
+        )
+        for reward_key in ("pair", "transition")
+    }
     # The last run is the fastest configuration on one thread: what the
     # seeds-over-threads split adds.
     # ``btlt``: the final-record rollout computing BTLT alone (with the
@@ -140,11 +149,8 @@ def main() -> None:
         ("pair", "final", 1, all_methods),
         ("pair", "final", None, ("btlt",)),
     )
+    calls = {}
     for reward_key, record, workers, methods in runs:
-        if reward_key not in libraries:
-            libraries[reward_key] = build_library(
-                suite, samples_per_pair=args.samples_per_pair, key=jax.random.key(1), reward_key=reward_key
-            )
         library = libraries[reward_key]
 
         def run(library=library, record=record, workers=workers, methods=methods):
@@ -153,16 +159,26 @@ def main() -> None:
                 methods=methods,
             )
 
-        run()
-        times = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            run()
-            times.append(time.perf_counter() - start)
         name = (reward_key if record == "full" else f"{reward_key}_{record}") + ("_one_worker" if workers else "")
         name += "_btlt" if methods == ("btlt",) else ""
-        result[f"{name}_agent_steps_per_s"] = args.seeds * args.steps / min(times)
+        run()  # compiles
+        calls[name] = run
         result[f"{reward_key}_num_keys"] = int(library.posterior.theta[0].size)
+    times = {name: [] for name in ("numpy", *calls)}
+    for _ in range(args.repeats):
+        times["numpy"].append(1 / numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps))
+        for name, run in calls.items():
+            start = time.perf_counter()
+            run()
+            times[name].append((time.perf_counter() - start) / (args.seeds * args.steps))
+    for name in calls:
+        result[f"{name}_agent_steps_per_s"] = 1 / min(times[name])
+    numpy_speed = 1 / min(times["numpy"])
+    # The speed-up within each round (BTLT alone, final record): how much the
+    # best-of figure owes to the round that was fastest for each side.
+    result["speedup_vs_numpy_per_round"] = [
+        round(loop / rollout, 1) for loop, rollout in zip(times["numpy"], times["pair_final_btlt"])
+    ]
     result["ratio"] = result["pair_agent_steps_per_s"] / result["transition_agent_steps_per_s"]
     result["within_1_5x"] = result["ratio"] <= 1.5
     result["meets_1e6"] = min(result["pair_agent_steps_per_s"], result["transition_agent_steps_per_s"]) >= 1e6
