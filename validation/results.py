@@ -26,12 +26,13 @@ whose nodes are such Datasets; :func:`all_passed`, :func:`failed_checks`,
 from __future__ import annotations
 
 import json
-import os
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
+
+from btlt_ppl.learning.files import atomic_write
 
 __all__ = [
     "all_passed",
@@ -143,16 +144,14 @@ def all_passed(result) -> bool:
 
 
 def save_result(result, path) -> Path:
-    """Write a Dataset or DataTree to netCDF atomically (``path.tmp``, then rename).
+    """Write a Dataset or DataTree to netCDF atomically (:func:`~btlt_ppl.learning.files.atomic_write`).
 
-    A reader never sees a half-written file: the rename is atomic on one
-    file system.
+    A reader never sees a half-written file: the result is written to a
+    temporary file in the same folder, fsynced and renamed over ``path``; on
+    an error or an interrupt the temporary file is removed and ``path`` is
+    left as it was.
     """
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    result.to_netcdf(tmp, engine=_ENGINE)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, lambda tmp: result.to_netcdf(tmp, engine=_ENGINE))
 
 
 def load_result(path):

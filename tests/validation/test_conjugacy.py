@@ -1,5 +1,7 @@
 """The exact-versus-NUTS conjugacy suite, its datasets and the labelled results it returns."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -151,6 +153,21 @@ def test_results_round_trip_through_netcdf(tmp_path):
     one = load_result(save_result(small_result(), tmp_path / "one.nc"))
     xr.testing.assert_identical(one, small_result())
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_a_failed_save_keeps_the_old_file_and_leaves_no_temporary_file(tmp_path):
+    path = save_result(small_result(), tmp_path / "one.nc")
+    before = path.read_bytes()
+
+    class Interrupted:
+        def to_netcdf(self, target, engine=None):
+            Path(target).write_bytes(b"half a file")
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        save_result(Interrupted(), path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.nc"]
 
 
 def test_make_result_rejects_reserved_names_and_no_checks():
