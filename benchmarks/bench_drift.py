@@ -42,6 +42,7 @@ from common import random_library  # noqa: E402
 from btlt_ppl import NormalGamma  # noqa: E402
 from btlt_ppl.inference import Localizer, across_library_prior  # noqa: E402
 from btlt_ppl.inference.task_posterior import log_task_posterior  # noqa: E402
+from btlt_ppl.learning.files import atomic_write  # noqa: E402
 from btlt_ppl.learning.rollout import replay_state  # noqa: E402
 
 #: The width, in nats (or in squared distance for MSE), of "near the best".
@@ -128,11 +129,8 @@ def main() -> None:
         "close": measure(close_library(args.tasks, args.keys), pairs, rewards),
     }
     result.update(device=str(jax.devices()[0]), machine=platform.machine(), jax=jax.__version__)
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "drift.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(path)
+    text = json.dumps(result, indent=2) + "\n"
+    atomic_write(args.out / "drift.json", lambda tmp: tmp.write_text(text))
     print(json.dumps(result, indent=2))
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from common import random_library
 
 from btlt_ppl.inference import Localizer, across_library_prior
+from btlt_ppl.learning.files import atomic_write
 
 TASKS = (14, 100, 1_000, 10_000)
 KEYS = (1_000, 10_000, 100_000, 1_000_000)
@@ -85,7 +86,7 @@ def plot(result: dict, path: Path) -> None:
     ax_keys.set_ylim(top=max(max(keys["us_per_update"]), max(keys["us_per_update_plain"])) * 10)
     ax_keys.legend()
     fig.suptitle("Anytime Localizer.update, float32, " + result["device"])
-    fig.savefig(path, dpi=120)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
 
 
 def main() -> None:
@@ -118,8 +119,8 @@ def main() -> None:
         "machine": platform.machine(),
         "jax": jax.__version__,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "scaling.json").write_text(json.dumps(result, indent=2) + "\n")
+    text = json.dumps(result, indent=2) + "\n"
+    atomic_write(args.out / "scaling.json", lambda tmp: tmp.write_text(text))
     plot(result, args.out / "scaling.png")
     print(json.dumps(result, indent=2))
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from btlt_ppl.learning.files import atomic_write
 from btlt_ppl.validation.results import load_result, result_settings
 
 __all__ = ["FIGURES", "collect", "render", "reproduce", "write"]
@@ -82,8 +83,8 @@ def render(collected) -> str:
 def write(results_dir, out=None) -> Path:
     """Write ``CLAIMS.md`` (default: into ``results_dir``) from the saved results."""
     path = Path(out) if out else Path(results_dir) / "CLAIMS.md"
-    path.write_text(render(collect(results_dir)))
-    return path
+    text = render(collect(results_dir))
+    return atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
 def reproduce(profile: str = "quick", seed: int = 0, out=Path("figures"), progress: bool = True) -> dict:
@@ -96,7 +97,8 @@ def reproduce(profile: str = "quick", seed: int = 0, out=Path("figures"), progre
         module.plot(module.compute(profile, seed, out, progress=progress), out)
         seconds[name] = round(time.perf_counter() - start, 1)
     write(out)
-    (out / "timings.json").write_text(json.dumps({"profile": profile, "seed": seed, "seconds": seconds}, indent=1))
+    text = json.dumps({"profile": profile, "seed": seed, "seconds": seconds}, indent=1)
+    atomic_write(out / "timings.json", lambda tmp: tmp.write_text(text))
     return seconds
 
 

@@ -19,6 +19,7 @@ import xarray as xr
 from matplotlib.figure import Figure
 from tqdm.auto import tqdm
 
+from btlt_ppl.learning.files import atomic_write
 from btlt_ppl.learning.rollout import run_localization
 from btlt_ppl.validation.kit import settle_step
 from btlt_ppl.validation.results import make_result, save_result
@@ -92,11 +93,10 @@ def finish(name: str, data_vars: dict, coords: dict, settings: dict, claims_fn, 
 
 
 def save_figure(fig: Figure, out_dir, name: str) -> Path:
-    """Write ``fig`` as ``out_dir/<name>.png``."""
-    path = Path(out_dir) / f"{name}.png"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    return path
+    """Write ``fig`` as ``out_dir/<name>.png`` (:func:`~btlt_ppl.learning.files.atomic_write`: the old PNG or the whole new one)."""
+    return atomic_write(
+        Path(out_dir) / f"{name}.png", lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    )
 
 
 # --------------------------------------------------------------------------- measurements

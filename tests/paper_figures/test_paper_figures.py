@@ -115,6 +115,29 @@ def test_a_claim_verdict_follows_the_saved_numbers(results):
     assert tie or {before, after} == {"yes", "no"}
 
 
+def test_an_interrupted_figure_or_claims_write_keeps_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    fig = Figure()
+    fig.add_subplot().plot([0, 1])
+    png = common.save_figure(fig, tmp_path, "fig")
+    table = claims.write(COMMITTED, out=tmp_path / "CLAIMS.md")
+    before = {path: path.read_bytes() for path in (png, table)}
+
+    def half_then_interrupt(target, *args, **kwargs):
+        Path(target).write_bytes(b"half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fig, "savefig", half_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        common.save_figure(fig, tmp_path, "fig")
+    monkeypatch.setattr(Path, "write_text", half_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        claims.write(COMMITTED, out=table)
+    assert {path: path.read_bytes() for path in (png, table)} == before
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["CLAIMS.md", "fig.png"]
+
+
 def test_settle_step_is_the_first_step_from_which_the_condition_holds():
     ok = np.array([[0, 1, 0, 1, 1], [1, 1, 1, 1, 1], [1, 1, 1, 1, 0]], bool)
     np.testing.assert_array_equal(common.settle_step(ok), [4, 1, 6])
