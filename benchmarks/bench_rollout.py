@@ -164,20 +164,22 @@ def main() -> None:
         run()  # compiles
         calls[name] = run
         result[f"{reward_key}_num_keys"] = int(library.posterior.theta[0].size)
-    times = {name: [] for name in ("numpy", *calls)}
+    # Seconds per agent-step, one entry per round.
+    per_step = {name: [] for name in ("numpy", *calls)}
     for _ in range(args.repeats):
-        times["numpy"].append(1 / numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps))
+        per_step["numpy"].append(1 / numpy_loop(libraries["pair"], libraries["pair"].task(0), args.numpy_steps))
         for name, run in calls.items():
             start = time.perf_counter()
             run()
-            times[name].append((time.perf_counter() - start) / (args.seeds * args.steps))
+            per_step[name].append((time.perf_counter() - start) / (args.seeds * args.steps))
     for name in calls:
-        result[f"{name}_agent_steps_per_s"] = 1 / min(times[name])
-    numpy_speed = 1 / min(times["numpy"])
-    # The speed-up within each round (BTLT alone, final record): how much the
-    # best-of figure owes to the round that was fastest for each side.
+        result[f"{name}_agent_steps_per_s"] = 1 / min(per_step[name])
+    numpy_speed = 1 / min(per_step["numpy"])
+    # The speed-up within each round, of the row ``speedup_vs_numpy`` reads
+    # (BTLT alone, final record): how much the best-of figure owes to the
+    # round that was fastest for each side.
     result["speedup_vs_numpy_per_round"] = [
-        round(loop / rollout, 1) for loop, rollout in zip(times["numpy"], times["pair_final_btlt"])
+        round(loop / rollout, 1) for loop, rollout in zip(per_step["numpy"], per_step["pair_final_btlt"])
     ]
     result["ratio"] = result["pair_agent_steps_per_s"] / result["transition_agent_steps_per_s"]
     result["within_1_5x"] = result["ratio"] <= 1.5
