@@ -5,7 +5,8 @@
 Each assertion is a test with a declared false-alarm rate (see
 :mod:`btlt_ppl.testing.assertions`); :mod:`btlt_ppl.testing.plugin` gives
 reproducible per-test keys (``btlt_key``) and a ``--btlt-full`` switch for
-large sizes.
+large sizes; :func:`btlt_ppl.testing.ess.ess_mean` is ArviZ's ESS of the
+mean for many quantities at once.
 """
 
 from btlt_ppl.testing import assertions

@@ -40,6 +40,8 @@ import numpy as np
 import xarray as xr
 from scipy import stats
 
+from btlt_ppl.testing.ess import ess_mean
+
 __all__ = [
     "DEFAULT_ALPHA",
     "CoverageTest",
@@ -192,13 +194,16 @@ def _estimates(draws: np.ndarray, statistic: str, prob):
         estimate = draws.std(axis=(0, 1), ddof=1)
     else:
         estimate = np.quantile(draws.reshape(-1, *draws.shape[2:]), prob, axis=0)
-    ess = np.asarray(az.ess(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
     if statistic == "mean":
+        # az.ess(draws, method="mean") bit for bit, for all quantities at once
+        # (ArviZ loops over them in Python: 20,000 quantities 16-26 s, 2.2 s here).
+        ess = ess_mean(draws).reshape(estimate.shape)
         # ArviZ's mean MCSE is sd / sqrt(ESS of the mean) with this very ESS
         # (arviz_stats.base.diagnostics._mcse_mean); az.mcse would compute the
         # ESS a second time (20,000 quantities: 16.1 s against 34.6 s, stop 30).
         mcse = draws.std(axis=(0, 1), ddof=1) / np.sqrt(ess)
     else:
+        ess = np.asarray(az.ess(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
         mcse = np.asarray(az.mcse(draws, method=method, prob=prob), dtype=float).reshape(estimate.shape)
     return estimate, mcse, ess
 
@@ -226,7 +231,9 @@ def mcmc_z_test(
     with :math:`\hat q` the mean, standard deviation (``ddof=1``) or
     quantile of the draws, the MCSE and ESS of ``arviz.mcse`` and
     ``arviz.ess`` with the matching ``method`` (``"mean"``, ``"sd"``,
-    ``"quantile"`` with ``prob``; autocorrelation-aware) and :math:`m` the
+    ``"quantile"`` with ``prob``; autocorrelation-aware; the mean's ESS is
+    ArviZ's computed for every quantity at once, bit for bit, by
+    :func:`btlt_ppl.testing.ess.ess_mean`) and :math:`m` the
     number of quantities (Bonferroni: the family-wise false-alarm rate is at
     most :math:`\alpha`). The Student-t accounts for
     the noise of the estimated MCSE, which a normal reference ignores
