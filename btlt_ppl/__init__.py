@@ -20,7 +20,8 @@ runners and the tests turn on float64.
 import importlib as _importlib
 import warnings as _warnings
 
-from btlt_ppl import _compat, _threefry
+# _numpyro_import loads NumPyro whole before any module imports its submodules.
+from btlt_ppl import _compat, _numpyro_import, _threefry  # noqa: F401
 from btlt_ppl.envs import GridWorld, GridWorldEnv  # registers btlt/GridWorld-v0 with Gymnasium
 from btlt_ppl.envs.grid import EnvParams
 from btlt_ppl.envs.suites import TaskSuite, four_corner_suite, single_goal_suite, two_goal_suite
