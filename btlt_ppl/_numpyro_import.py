@@ -24,7 +24,7 @@ def load() -> None:
     import numpyro
 
     numpyro.__version__  # noqa: B018  (an attribute read executes a lazy module)
-    for name, module in sorted(sys.modules.items()):
+    for name, module in list(sys.modules.items()):  # a snapshot: hasattr may import
         parent, _, child = name.rpartition(".")
         if name.startswith("numpyro.") and module is not None and parent in sys.modules:
             if not hasattr(sys.modules[parent], child):

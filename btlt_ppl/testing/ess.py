@@ -92,29 +92,30 @@ def _ess_split(block: np.ndarray) -> np.ndarray:
     first_not_positive = np.where(not_positive.any(1), not_positive.argmax(1), num_pairs)
     J = np.clip(np.minimum(last_pair, first_not_positive), 0, None)
     index = np.arange(num_pairs)
-    kept = (index < J[:, None]) | ((index == J[:, None]) & (J[:, None] >= 1) & (pair_sum >= 0))
+    kept = (index < J[:, None]) | ((index == J[:, None]) & (pair_sum >= 0))
     kept[:, 0] = True
     stored = np.where(kept[..., None], pairs, 0.0)
-    # "improve estimation": the last computed even lag, if positive.
+    # "improve estimation": the last computed even lag, if positive (for
+    # J = 0 it is rho[0] = 1, already kept).
     rows = np.arange(num_quantities)
-    last_even = stored[rows, J, 0].copy()
-    computed_even = np.where(J >= 1, pairs[rows, J, 0], 1.0)
-    last_even = np.where(computed_even > 0, computed_even, last_even)
-    stored[rows, J, 0] = last_even
+    last_even = pairs[rows, J, 0]
+    stored[rows, J, 0] = np.where(last_even > 0, last_even, stored[rows, J, 0])
 
     # Geyer's initial monotone sequence over pairs 1..J-1: a pair whose sum
     # exceeds the previous pair's (as modified) becomes two halves of it.
     # Pairs 0..J-1 are kept pairs, so their sums are pair_sum.
-    running = np.minimum.accumulate(pair_sum, axis=1)
-    raise_ = (index >= 1) & (index < J[:, None]) & (pair_sum > np.roll(running, 1, axis=1))
-    halves = np.roll(running, 1, axis=1) / 2.0
-    stored = np.where(raise_[..., None], halves[..., None], stored)
+    previous = np.roll(np.minimum.accumulate(pair_sum, axis=1), 1, axis=1)
+    lowered = (index >= 1) & (index < J[:, None]) & (pair_sum > previous)
+    stored = np.where(lowered[..., None], (previous / 2.0)[..., None], stored)
 
+    # tau = -1 + 2 sum(rho'[:2J]) + rho'[2J], the sum over rows of one J at a
+    # time: a row sum of a 2-D array is numpy's pairwise sum of that prefix,
+    # as ArviZ's np.sum of it; zeros past 2J would change its rounding.
     flat = stored.reshape(num_quantities, 2 * num_pairs)
     tau = np.empty(num_quantities)
-    for q in range(num_quantities):
-        j = int(J[q])
-        tau[q] = -1.0 + 2.0 * np.sum(flat[q, : 2 * j]) + np.sum(flat[q, 2 * j : 2 * j + 1])
+    for j in np.unique(J):
+        group = J == j
+        tau[group] = -1.0 + 2.0 * flat[group, : 2 * j].sum(1) + flat[group, 2 * j]
     tau = np.maximum(tau, 1 / np.log10(size))
     ess = size / tau
     ess[np.isnan(flat).any(1)] = np.nan
