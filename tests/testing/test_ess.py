@@ -3,17 +3,9 @@
 import arviz as az
 import numpy as np
 import pytest
-from scipy import signal
+from ar1 import ar1_chains
 
 from btlt_ppl.testing.ess import ess_mean
-
-
-def _ar1(rng, shape, rho):
-    """AR(1) draws ``[chain, draw, quantity]``; ``rho < 0`` alternates, ``rho`` near 1 wanders."""
-    noise = rng.normal(size=shape) * np.sqrt(1 - rho**2)
-    noise[:, 0] = rng.normal(size=noise[:, 0].shape)
-    return signal.lfilter([1.0], [1.0, -rho], noise, axis=1)
-
 
 # Shapes from the fewest draws ArviZ accepts (4) to 8 split chains, odd and
 # even draws; correlations that end Geyer's positive sequence at the first
@@ -28,7 +20,7 @@ RHOS = [-0.95, -0.6, 0.0, 0.8, 0.99]
 def test_ess_mean_is_arvizs_bit_for_bit(shape):
     rng = np.random.default_rng(sum(shape))
     for rho in RHOS:
-        draws = _ar1(rng, (*shape, 40), rho)
+        draws = ar1_chains(rng, (*shape, 40), rho)
         np.testing.assert_array_equal(ess_mean(draws), az.ess(draws, method="mean"), err_msg=f"rho {rho}")
 
 
@@ -37,7 +29,7 @@ def test_ess_mean_is_arvizs_where_the_first_pair_sum_is_not_positive_and_in_bloc
     # Alternating draws: lag-1 autocorrelation about -1, so 1 + rho_1 <= 0 in some quantities.
     alternating = np.where(np.arange(60) % 2, 1.0, -1.0)[None, :, None] + 1e-3 * rng.normal(size=(2, 60, 30))
     # 2,500 quantities: three blocks of ess_mean's 1,024, the last one short.
-    many = _ar1(rng, (2, 30, 2500), 0.5)
+    many = ar1_chains(rng, (2, 30, 2500), 0.5)
     for draws in (alternating, many):
         np.testing.assert_array_equal(ess_mean(draws), az.ess(draws, method="mean"))
 

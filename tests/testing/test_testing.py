@@ -12,7 +12,8 @@ import re
 import arviz as az
 import numpy as np
 import pytest
-from scipy import signal, stats
+from ar1 import ar1_chains
+from scipy import stats
 
 from btlt_ppl.testing import (
     assert_coverage,
@@ -33,17 +34,6 @@ def _rate_bound(num_trials: int, rate: float) -> tuple[float, float]:
     return stats.binom.interval(1 - 1e-4, num_trials, rate)
 
 
-def _ar1_chains(rng, shape, rho=0.8):
-    """Stationary AR(1) draws ``[chain, draw, *shape]`` with mean 0 and variance 1.
-
-    Autocorrelated like MCMC output: an MCSE that ignored it would be
-    ``sqrt((1 - rho) / (1 + rho)) = 1/3`` of the truth and fail the rate test.
-    """
-    noise = rng.normal(size=shape) * np.sqrt(1 - rho**2)
-    noise[:, 0] = rng.normal(size=noise[:, 0].shape)
-    return signal.lfilter([1.0], [1.0, -rho], noise, axis=1)
-
-
 def _normal_normal(rng, num_cases):
     """Truth ``mu ~ N(0, 1)``, one ``y ~ N(mu, 1)``: the exact posterior is ``N(y/2, 1/2)``."""
     mu = rng.normal(size=num_cases)
@@ -62,7 +52,7 @@ def _sbc_ranks(rng, shape, num_draws, scale_factor=1.0, shift=0.0):
 
 
 def test_matches_mcmc_passes_on_correct_autocorrelated_draws():
-    draws = 2.0 + _ar1_chains(np.random.default_rng(0), (4, 1000, 3))
+    draws = 2.0 + ar1_chains(np.random.default_rng(0), (4, 1000, 3))
     result = assert_matches_mcmc(2.0, draws)
     assert result.passed and result.names == ("x[0]", "x[1]", "x[2]")
     # ESS of an AR(1) mean is N (1 - rho)/(1 + rho) = 4000/9; ArviZ's estimate is within 30 %.
@@ -70,7 +60,7 @@ def test_matches_mcmc_passes_on_correct_autocorrelated_draws():
 
 
 def test_matches_mcmc_fails_on_planted_offset_and_says_by_how_much():
-    draws = _ar1_chains(np.random.default_rng(1), (4, 1000))
+    draws = ar1_chains(np.random.default_rng(1), (4, 1000))
     mcse = float(az.mcse(draws, method="mean"))
     with pytest.raises(AssertionError) as info:
         assert_matches_mcmc(10 * mcse, draws, err_msg="posterior of M")
@@ -106,7 +96,7 @@ def calibrated_test():
     p-values, so one test serves every rate.
     """
     num = 20_000
-    return mcmc_z_test(np.zeros(num), _ar1_chains(np.random.default_rng(3), (2, 500, num)))
+    return mcmc_z_test(np.zeros(num), ar1_chains(np.random.default_rng(3), (2, 500, num)))
 
 
 @pytest.mark.parametrize("rate", [RATE, 1e-3])
@@ -122,7 +112,7 @@ def test_matches_mcmc_rejects_calibrated_draws_at_the_declared_rate(calibrated_t
 
 
 def test_matches_mcmc_refers_z_to_student_t_with_ess_over_3_5_degrees_of_freedom():
-    draws = _ar1_chains(np.random.default_rng(8), (2, 300, 4))
+    draws = ar1_chains(np.random.default_rng(8), (2, 300, 4))
     result = mcmc_z_test(np.zeros(4), draws)
     np.testing.assert_allclose(result.dof, result.ess / 3.5)
     np.testing.assert_allclose(result.p_value, 2 * stats.t.sf(np.abs(result.z), result.ess / 3.5))
@@ -360,7 +350,7 @@ def test_matches_mcmc_keeps_its_default_rate_over_200_000_replications(shape, rh
     num, rng = 200_000, np.random.default_rng(12)
     p_values = np.concatenate(
         [
-            mcmc_z_test(np.zeros(20_000), _ar1_chains(rng, (*shape, 20_000), rho)).p_value
+            mcmc_z_test(np.zeros(20_000), ar1_chains(rng, (*shape, 20_000), rho)).p_value
             for _ in range(num // 20_000)
         ]
     )
