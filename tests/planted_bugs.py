@@ -26,7 +26,8 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: The tests run against every mutant: the math, the localizer, the episodes and the counterexamples.
+#: The tests run against every mutant: the math, the localizer, the episodes, the counterexamples and
+#: the ESS that the MCMC z-test reads.
 TESTS = tuple(
     str(path.relative_to(ROOT))
     for name in (
@@ -37,6 +38,7 @@ TESTS = tuple(
         "test_novelty_methods.py",
         "test_rollout.py",
         "test_evidence_direction.py",
+        "test_ess.py",
     )
     for path in sorted((ROOT / "tests").rglob(name))
 )
@@ -104,6 +106,24 @@ BUGS = (
         "btlt_ppl/inference/likelihoods.py",
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
         "    nu_scale2 = 2 * beta0 * (1 / n)",
+    ),
+    Bug(
+        "ess_without_geyer_monotone_sequence",
+        "btlt_ppl/testing/ess.py",
+        "    stored = np.where(lowered[..., None], (previous / 2.0)[..., None], stored)",
+        "    stored = stored",
+    ),
+    Bug(
+        "ess_keeps_a_negative_last_pair",
+        "btlt_ppl/testing/ess.py",
+        "((index == J[:, None]) & (pair_sum >= 0))",
+        "(index == J[:, None])",
+    ),
+    Bug(
+        "ess_without_the_tau_floor",
+        "btlt_ppl/testing/ess.py",
+        "    tau = np.maximum(tau, 1 / np.log10(size))",
+        "    tau = tau",
     ),
 )
 
