@@ -196,7 +196,8 @@ def _estimates(draws: np.ndarray, statistic: str, prob):
         estimate = np.quantile(draws.reshape(-1, *draws.shape[2:]), prob, axis=0)
     if statistic == "mean":
         # az.ess(draws, method="mean") bit for bit, for all quantities at once
-        # (ArviZ loops over them in Python: 20,000 quantities 16-26 s, 2.2 s here).
+        # (ArviZ loops over them in Python: 20,000 quantities 17-18 s against
+        # 1.7-2.6 s here, back to back in one process).
         ess = ess_mean(draws).reshape(estimate.shape)
         # ArviZ's mean MCSE is sd / sqrt(ESS of the mean) with this very ESS
         # (arviz_stats.base.diagnostics._mcse_mean); az.mcse would compute the

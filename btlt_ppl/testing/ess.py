@@ -2,8 +2,9 @@ r"""ArviZ's effective sample size of the mean, computed for many quantities at o
 
 :func:`arviz.ess` with ``method="mean"`` loops over the quantities in
 Python, about 1 ms each: :func:`~btlt_ppl.testing.mcmc_z_test` over 20,000
-quantities spent 16-26 s there, and the slow suite's two 200,000-replication
-rate tests 255 and 351 s. :func:`ess_mean` is the same computation
+quantities spent 17-18 s there in one process (1.7-2.6 s with
+:func:`ess_mean`, back to back), and the slow suite's two
+200,000-replication rate tests 255 and 351 s in CI (41 and 209 s with it). :func:`ess_mean` is the same computation
 (``arviz_stats.base.diagnostics._ess_mean``) on a block of quantities at
 a time: split each chain in two halves, autocovariances :math:`\hat\gamma_{c,t}`
 of every split chain by FFT, and
