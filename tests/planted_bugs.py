@@ -104,8 +104,14 @@ BUGS = (
     Bug(
         "novel_predictive_without_prior_spread",
         "btlt_ppl/inference/likelihoods.py",
+        "    nu_scale2 = 2 * beta0 / n * (1 + n / tau0)",
+        "    nu_scale2 = 2 * beta0 / n",
+    ),
+    Bug(
+        "novel_predictive_with_the_rounded_reciprocal_of_the_count",
+        "btlt_ppl/inference/likelihoods.py",
+        "    nu_scale2 = 2 * beta0 / n * (1 + n / tau0)",
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
-        "    nu_scale2 = 2 * beta0 * (1 / n)",
     ),
     Bug(
         "ess_without_geyer_monotone_sequence",

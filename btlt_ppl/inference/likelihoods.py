@@ -260,13 +260,21 @@ def sq_dist_term(tables: LibraryTables, target_mean, count, min_samples):
 def novel_term(prior: NormalGamma, scored, count, min_samples):
     r"""The prior predictive :math:`\log t_{2\alpha_0}(x;\ \theta_0,\ \sqrt{\beta_0/\alpha_0\,(1/\tau_0 + 1/n_k)})`, 0 below ``min_samples``.
 
-    With :math:`\nu s^2 = 2\beta_0(1/\tau_0 + 1/n)` the Student-t kernel is
-    :math:`\log(1 + (x - \theta_0)^2 / (\nu s^2))`.
+    With :math:`\nu s^2 = 2\beta_0(1/\tau_0 + 1/n) = (2\beta_0/n)(1 + n/\tau_0)`
+    the Student-t kernel is :math:`\log(1 + (x - \theta_0)^2 / (\nu s^2))`.
+
+    :math:`\nu s^2` is computed in the second form. In the first, the
+    rounding of :math:`1/n` is the same at every key with the same count,
+    so in float32 it moves every term the same way and the errors add up
+    over the keys of the localizer's running ``log_lik_novel`` (0.018 nats
+    over 100,000 keys in ``benchmarks/bench_drift.py``'s close library,
+    against 0.0002 in the second form, whose roundings vary with
+    :math:`\beta_0` and :math:`\tau_0`).
     """
     theta0, tau0, alpha0, beta0 = prior
     used = count >= min_samples
     n = jnp.where(used, count, 1)
-    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)
+    nu_scale2 = 2 * beta0 / n * (1 + n / tau0)
     term = (
         log_gamma_half_ratio(alpha0)
         - 0.5 * jnp.log(jnp.pi * nu_scale2)

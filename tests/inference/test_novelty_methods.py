@@ -11,12 +11,14 @@ from btlt_ppl.inference import (
     Localizer,
     across_library_prior,
     btlt_log_likelihood,
+    log_gamma_half_ratio,
     novel_log_likelihood,
     novel_task_prior,
     novelty_posterior,
     novelty_test,
     subjective_prior,
 )
+from btlt_ppl.inference.likelihoods import novel_term
 
 # Sums of a few dozen float64 terms, each exact to a few ulps.
 RTOL = 1e-10
@@ -162,6 +164,59 @@ def test_novel_log_likelihood_matches_the_scipy_prior_predictive_of_the_sample_m
         np.asarray(stats_.mean), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n))
     )
     np.testing.assert_allclose(got, want[used].sum(), rtol=RTOL, atol=1e-9)
+
+
+#: Counts whose reciprocal float32 cannot hold (no powers of two), 10,000 keys each.
+BIAS_COUNTS, BIAS_KEYS = (3, 5, 6, 7, 9, 10, 11, 12), 10_000
+
+
+def float32_term_errors(term_fn):
+    """``[counts, keys]``: ``term_fn``'s float32 novel term less the float64 scipy one at the same float32 inputs."""
+    rng = np.random.default_rng(0)
+    size = len(BIAS_COUNTS) * BIAS_KEYS
+    # Per-key priors like the across-library fits of benchmarks/bench_drift.py's close library.
+    prior = NormalGamma(*(
+        jnp.asarray(x, jnp.float32)
+        for x in (rng.normal(0, 0.5, size), rng.uniform(200, 500, size), rng.uniform(30, 140, size), rng.uniform(50, 170, size))
+    ))
+    count = jnp.asarray(np.repeat(BIAS_COUNTS, BIAS_KEYS), jnp.float32)
+    mean = jnp.asarray(rng.normal(0, 1, size) / np.sqrt(count), jnp.float32)
+    got = np.asarray(jax.jit(term_fn)(prior, mean, count), np.float64)
+    theta0, tau0, alpha0, beta0 = (np.asarray(x, np.float64) for x in prior)
+    n = np.asarray(count, np.float64)
+    want = stats.t.logpdf(np.asarray(mean, np.float64), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n)))
+    return (got - want).reshape(len(BIAS_COUNTS), BIAS_KEYS)
+
+
+def equal_mean_p_value(errors):
+    """One-way ANOVA p-value that every count's mean float32 error is the same."""
+    return stats.f_oneway(*errors).pvalue
+
+
+def test_float32_novel_terms_are_not_biased_by_the_count():
+    # The localizer's log_lik_novel adds one term per key: an error that is the
+    # same at every key with the same count adds up over the keys instead of
+    # cancelling. What float32 rounding leaves common to every count (the
+    # rounding of pi, about -0.2 ulp per term) does not depend on n; the test
+    # is that the mean error is the same at every count, at a declared
+    # false-alarm rate of 1e-3.
+    errors = float32_term_errors(lambda prior, mean, count: novel_term(prior, mean, count, 1))
+    assert equal_mean_p_value(errors) > 1e-3
+
+
+def test_the_count_bias_check_catches_the_rounded_reciprocal_of_the_count():
+    # Planted: nu s^2 = 2 beta0 (1/tau0 + 1/n), whose float32 1/n is rounded
+    # the same way at every key with that count (the form before this check).
+    def reciprocal_form(prior, mean, count):
+        theta0, tau0, alpha0, beta0 = prior
+        nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / count)
+        return (
+            log_gamma_half_ratio(alpha0)
+            - 0.5 * jnp.log(jnp.pi * nu_scale2)
+            - (alpha0 + 0.5) * jnp.log1p((mean - theta0) ** 2 / nu_scale2)
+        )
+
+    assert equal_mean_p_value(float32_term_errors(reciprocal_form)) < 1e-10
 
 
 def test_novel_task_prior_is_never_more_certain_than_the_library():
