@@ -5,8 +5,12 @@ random keys with N(0, 1) rewards, for two libraries (``random``: independent
 random tasks, far apart; ``close``: tasks that differ at one key in a
 thousand, all near the best), in float32 with the Kahan compensation (the
 default) and without. The reference is the float64 ``recompute`` of the
-float32 run's own statistics, over the float32 library's numbers in float64,
-so it measures only the accumulation and evaluation in float32.
+float32 run's own statistics, over the float32 library's numbers and the
+float32 run's own across-library and novel-task priors in float64, so it
+measures only the accumulation and evaluation in float32. How far fitting
+those priors in float32 moves the exact sums is reported apart
+(``prior_fit_shift``: the float64 recompute with the priors fitted in
+float64, against the reference).
 
 For each method it reports the largest error over tasks of
 
@@ -18,7 +22,14 @@ For each method it reports the largest error over tasks of
 - the same log posterior from the rounded sums alone (the reading before
   ``_offsets``), beside it;
 
-both over every task and over the tasks within ``NEAR`` nats of the best.
+- the log posterior that the float32 ``recompute`` of the same statistics
+  reads (``read_error_float32_recompute``), what float32 gives without any
+  running sum;
+
+over every task, over the tasks within ``NEAR`` nats of the best, and over
+the entries a float32 number can hold to 1e-2 nats (``read_error_holdable``:
+:math:`|\log p| < 2^{17}`; a log posterior of -900,000, from a task the
+data rule out, has a half-ulp of 0.031 in float32 however it is computed).
 
 Writes ``drift.json`` next to this script (or ``--out``).
 """
@@ -40,13 +51,15 @@ import numpy as np  # noqa: E402
 from common import random_library  # noqa: E402
 
 from btlt_ppl import NormalGamma  # noqa: E402
-from btlt_ppl.inference import Localizer, across_library_prior  # noqa: E402
+from btlt_ppl.inference import Localizer, across_library_prior, novel_task_prior  # noqa: E402
 from btlt_ppl.inference.task_posterior import log_task_posterior  # noqa: E402
 from btlt_ppl.learning.files import atomic_write  # noqa: E402
 from btlt_ppl.learning.rollout import replay_state  # noqa: E402
 
 #: The width, in nats (or in squared distance for MSE), of "near the best".
 NEAR = 1_000.0
+#: float32's half-ulp is 2^-7 = 0.0078 nats below 2^17 = 131,072 and 0.0156 or more above it.
+HOLDABLE = 2.0**17
 METHODS = {"btlt": "log_lik_btlt", "trivial_bayes": "log_lik_trivial", "generative": "log_lik_generative"}
 
 
@@ -73,20 +86,30 @@ def close_library(num_tasks: int, num_keys: int, seed: int = 0) -> NormalGamma:
     return NormalGamma(*(jnp.asarray(np.where(differs, x, x[:1]), jnp.float32) for x in base))
 
 
+def as64(ng: NormalGamma) -> NormalGamma:
+    return NormalGamma(*(jnp.asarray(x, jnp.float64) for x in ng))
+
+
 def measure(library32: NormalGamma, pairs, rewards) -> dict:
     """Errors of the float32 sums and readings, compensated and plain, against the float64 recompute."""
-    library64 = NormalGamma(*(x.astype(jnp.float64) for x in library32))
-    localizer64 = Localizer.build(library64, across_library_prior(library64))
+    prior32, novel32 = across_library_prior(library32), novel_task_prior(library32)
+    library64 = as64(library32)
+    # The float32 run's own priors in float64, so that the reference differs only in accumulation and evaluation.
+    localizer64 = Localizer.build(library64, as64(prior32), novel_prior=as64(novel32))
+    # The priors fitted in float64 instead: how far fitting them in float32 moves the exact sums (``prior_fit_shift``).
+    refit64 = Localizer.build(library64, across_library_prior(library64))
     result = {}
     for compensated in (True, False):
-        localizer32 = Localizer.build(library32, across_library_prior(library32), compensated=compensated)
+        localizer32 = Localizer.build(library32, prior32, novel_prior=novel32, compensated=compensated)
         start = time.perf_counter()
         state = jax.block_until_ready(replay_state(localizer32, pairs, rewards))
         seconds = time.perf_counter() - start
         stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), state.stats)
         exact = localizer64.recompute(localizer64.init()._replace(stats=stats64))
+        refit = refit64.recompute(refit64.init()._replace(stats=stats64))
         recomputed32 = localizer32.recompute(state)
         read, rounded = log_posteriors(localizer32, state)
+        read_recomputed, _ = log_posteriors(localizer32, recomputed32)
         reference, _ = log_posteriors(localizer64, exact)
         rows = {}
         for method, field in {**METHODS, "novel": "log_lik_novel", "mse": "sq_dist_mse"}.items():
@@ -94,6 +117,8 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
             ref = np.asarray(reference[method])
             # The tasks within NEAR nats of the best (of the smallest distance for MSE): those an answer can turn on.
             near = np.abs(ref) <= NEAR
+            # The entries a float32 number holds to 1e-2 nats: |x| < 2^17, where its half-ulp is 2^-7.
+            holdable = np.abs(ref) < HOLDABLE
 
             def error(x, ref, mask=None):
                 diff = np.abs(np.asarray(x, np.float64) - np.asarray(ref))
@@ -103,11 +128,15 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
                 "largest_abs_sum": float(np.max(np.abs(exact_sum))),
                 "sum_error": error(getattr(state, field), exact_sum),
                 "sum_error_float32_recompute": error(getattr(recomputed32, field), exact_sum),
+                "prior_fit_shift": error(getattr(refit, field), exact_sum),
                 "tasks_near_best": int(near.sum()),
                 "read_error_near_best": error(read[method], ref, near),
                 "rounded_read_error_near_best": error(rounded[method], ref, near),
                 "read_error": error(read[method], ref),
                 "rounded_read_error": error(rounded[method], ref),
+                "read_error_float32_recompute": error(read_recomputed[method], ref),
+                "entries_holdable": int(holdable.sum()),
+                "read_error_holdable": error(read[method], ref, holdable),
             }
         result["compensated" if compensated else "plain"] = {"seconds_with_compiling": seconds, "methods": rows}
     return result
