@@ -266,10 +266,11 @@ def novel_term(prior: NormalGamma, scored, count, min_samples):
     :math:`\nu s^2` is computed in the second form. In the first, the
     rounding of :math:`1/n` is the same at every key with the same count,
     so in float32 it moves every term the same way and the errors add up
-    over the keys of the localizer's running ``log_lik_novel`` (0.018 nats
-    over 100,000 keys in ``benchmarks/bench_drift.py``'s close library,
-    against 0.0002 in the second form, whose roundings vary with
-    :math:`\beta_0` and :math:`\tau_0`).
+    over the keys of the localizer's running ``log_lik_novel``. Over the
+    100,000 keys of ``benchmarks/bench_drift.py``'s close library the
+    :math:`\log(1 + \cdot)` part summed to 0.018 nats off in the first form
+    and 0.0002 in the second, whose roundings vary with :math:`\beta_0` and
+    :math:`\tau_0`.
     """
     theta0, tau0, alpha0, beta0 = prior
     used = count >= min_samples

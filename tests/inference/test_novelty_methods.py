@@ -197,7 +197,7 @@ def test_float32_novel_terms_are_not_biased_by_the_count():
     # The localizer's log_lik_novel adds one term per key: an error that is the
     # same at every key with the same count adds up over the keys instead of
     # cancelling. What float32 rounding leaves common to every count (the
-    # rounding of pi, about -0.2 ulp per term) does not depend on n; the test
+    # rounding of pi, about -1.4e-8 nats per term) does not depend on n; the test
     # is that the mean error is the same at every count, at a declared
     # false-alarm rate of 1e-3.
     errors = float32_term_errors(lambda prior, mean, count: novel_term(prior, mean, count, 1))
