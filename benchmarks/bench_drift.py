@@ -28,7 +28,7 @@ For each method it reports the largest error over tasks of
 
 over every task, over the tasks within ``NEAR`` nats of the best, and over
 the entries a float32 number can hold to 1e-2 nats (``read_error_holdable``:
-:math:`|\log p| < 2^{17}`; a log posterior of -900,000, from a task the
+``|log p| < 2**17``; a log posterior of -900,000, from a task the
 data rule out, has a half-ulp of 0.031 in float32 however it is computed).
 
 Writes ``drift.json`` next to this script (or ``--out``).
@@ -49,6 +49,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from common import random_library  # noqa: E402
+from gauge import cpu_model  # noqa: E402
 
 from btlt_ppl import NormalGamma  # noqa: E402
 from btlt_ppl.inference import Localizer, across_library_prior, novel_task_prior  # noqa: E402
@@ -157,7 +158,7 @@ def main() -> None:
         "random": measure(random_library(args.tasks, args.keys, jnp.float32), pairs, rewards),
         "close": measure(close_library(args.tasks, args.keys), pairs, rewards),
     }
-    result.update(device=str(jax.devices()[0]), machine=platform.machine(), jax=jax.__version__)
+    result.update(device=str(jax.devices()[0]), machine=platform.machine(), cpu=cpu_model(), jax=jax.__version__)
     text = json.dumps(result, indent=2) + "\n"
     atomic_write(args.out / "drift.json", lambda tmp: tmp.write_text(text))
     print(json.dumps(result, indent=2))

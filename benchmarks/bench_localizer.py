@@ -29,6 +29,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
 from common import random_library
+from gauge import cpu_model
 
 from btlt_ppl.inference import Localizer, across_library_prior
 
@@ -143,6 +144,7 @@ def main() -> None:
                 "results": results,
                 "device": str(jax.devices()[0]),
                 "machine": platform.machine(),
+                "cpu": cpu_model(),
                 "jax": jax.__version__,
             },
             indent=2,

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from gauge import python_gauge
+from gauge import cpu_model, python_gauge
 from scipy.special import gammaln
 
 
@@ -118,6 +118,7 @@ def main() -> None:
         "dtype": "float64" if args.x64 else "float32",
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
+        "cpu": cpu_model(),
         "python_gauge_seconds": python_gauge(),
     }
     from btlt_ppl.learning.rollout import default_workers

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from common import random_library
+from gauge import cpu_model
 
 from btlt_ppl.inference import Localizer, across_library_prior
 from btlt_ppl.learning.files import atomic_write
@@ -117,6 +118,7 @@ def main() -> None:
         },
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
+        "cpu": cpu_model(),
         "jax": jax.__version__,
     }
     text = json.dumps(result, indent=2) + "\n"

@@ -22,6 +22,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
 from common import random_library
+from gauge import cpu_model
 
 from btlt_ppl.inference.tracking import Tracker
 
@@ -73,6 +74,7 @@ def main(argv=None) -> dict:
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0]),
         "machine": platform.machine(),
+        "cpu": cpu_model(),
         "results": results,
     }
     print(json.dumps(out, indent=2))

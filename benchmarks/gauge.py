@@ -1,12 +1,18 @@
-"""How fast this machine is now: ``python benchmarks/gauge.py`` prints ``python_gauge 0.512 s``.
+"""How fast this machine is now: ``python benchmarks/gauge.py`` prints ``python_gauge 0.512 s`` and the CPU.
 
 Standard library only, so that ``.ci/run`` can print it before the virtual
-environment exists; ``bench_rollout.py`` and ``bench_compile.py`` record it too.
+environment exists; ``bench_rollout.py`` and ``bench_compile.py`` record it
+too, and every benchmark records :func:`cpu_model`.
 """
 
 from __future__ import annotations
 
+import platform
 import time
+from pathlib import Path
+
+#: Vector extensions, widest first, of which :func:`cpu_model` names the first the CPU has.
+VECTOR_EXTENSIONS = ("avx512f", "avx2", "avx", "sse4_2")
 
 
 def python_gauge(repeats: int = 3) -> float:
@@ -29,5 +35,29 @@ def python_gauge(repeats: int = 3) -> float:
     return best
 
 
+def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name and its widest vector extension, e.g. ``"AMD EPYC (avx2)"``.
+
+    The pure-Python gauge does not see the vector units that XLA's programs
+    use: at stop 35 the gauge and the numpy loop of ``bench_rollout.py`` read
+    as at stop 33 (0.65 s, 3.6k steps/s) while the same commit's rollouts ran
+    2.1 to 2.4 times slower, on an ``AMD EPYC (avx2)``. Figures from different CPUs
+    do not compare, so the benchmarks record this beside them. Outside Linux
+    it falls back to :func:`platform.processor`.
+    """
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    fields = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())
+    flags = set(fields.get("flags", "").split())
+    vector = next((name for name in VECTOR_EXTENSIONS if name in flags), "none")
+    return f"{fields.get('model name', platform.machine())} ({vector})"
+
+
 if __name__ == "__main__":
     print(f"python_gauge {python_gauge():.3f} s")
+    print(f"cpu {cpu_model()}")
