@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import arviz as az
 import numpy as np
-from scipy.fftpack import next_fast_len
+from arviz_stats.base import array_stats
 
 __all__ = ["ess_mean"]
 
@@ -63,16 +63,11 @@ def _ess_split(block: np.ndarray) -> np.ndarray:
     split = np.concatenate((block[..., :half], block[..., -half:]), axis=1)
     num_quantities, num_chains, n = split.shape
     size = num_chains * n
-    # ArviZ's autocov: centred, zero-padded to next_fast_len(2n), |FFT|^2, inverse FFT.
-    m = next_fast_len(2 * n)
     # Every reduction runs on a 2-D [rows, axis] array, as in ArviZ: numpy
-    # sums the reduced axis of a 3-D array in another order.
+    # sums the reduced axis of a 3-D array in another order. ArviZ's own
+    # autocovariances (by FFT) of the [quantity x chain, draw] rows:
+    acov = array_stats.autocov(split.reshape(-1, n), axis=-1).reshape(split.shape)
     chain_mean = split.reshape(-1, n).mean(1).reshape(num_quantities, num_chains)
-    centred = split - chain_mean[..., None]
-    spectrum = np.fft.rfft(centred, n=m, axis=-1)
-    spectrum *= np.conjugate(spectrum)
-    acov = np.fft.irfft(spectrum, n=m, axis=-1)[..., :n]
-    acov /= n
     mean_acov = np.moveaxis(acov, 1, -1).reshape(-1, num_chains).mean(1).reshape(num_quantities, n)
     mean_var = mean_acov[:, 0] * n / (n - 1.0)
     var_plus = mean_var * (n - 1.0) / n
