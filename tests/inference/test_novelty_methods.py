@@ -216,6 +216,8 @@ def test_the_count_bias_check_catches_the_rounded_reciprocal_of_the_count():
             - (alpha0 + 0.5) * jnp.log1p((mean - theta0) ** 2 / nu_scale2)
         )
 
+    # Far below the check's 1e-3, so the check does not pass it by chance:
+    # the old form measured p = 7e-33 here (1e-47 to 3e-34 over seeds 0-2).
     assert equal_mean_p_value(float32_term_errors(reciprocal_form)) < 1e-10
 
 
