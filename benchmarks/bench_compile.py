@@ -74,7 +74,7 @@ def main() -> None:
 
     import jax
     import jax.monitoring
-    from gauge import cpu_model, python_gauge
+    from gauge import host, python_gauge
 
     from btlt_ppl import cli
     from btlt_ppl.learning.files import atomic_write
@@ -129,7 +129,7 @@ def main() -> None:
         "total": dict(total),
         "backend_share_of_cpu": total["backend"] / cpu if cpu else float("nan"),
         "python_gauge_seconds": python_gauge(),
-        "cpu": cpu_model(),
+        **host(),
         "python": sys.version.split()[0],
         "jax": jax.__version__,
     }

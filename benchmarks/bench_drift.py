@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -49,7 +48,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from common import random_library  # noqa: E402
-from gauge import cpu_model  # noqa: E402
+from gauge import host  # noqa: E402
 
 from btlt_ppl import NormalGamma  # noqa: E402
 from btlt_ppl.inference import Localizer, across_library_prior, novel_task_prior  # noqa: E402
@@ -158,7 +157,7 @@ def main() -> None:
         "random": measure(random_library(args.tasks, args.keys, jnp.float32), pairs, rewards),
         "close": measure(close_library(args.tasks, args.keys), pairs, rewards),
     }
-    result.update(device=str(jax.devices()[0]), machine=platform.machine(), cpu=cpu_model(), jax=jax.__version__)
+    result.update(device=str(jax.devices()[0]), **host(), jax=jax.__version__)
     text = json.dumps(result, indent=2) + "\n"
     atomic_write(args.out / "drift.json", lambda tmp: tmp.write_text(text))
     print(json.dumps(result, indent=2))

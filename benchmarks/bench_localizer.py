@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import jax
@@ -29,7 +28,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp
 from common import random_library
-from gauge import cpu_model
+from gauge import host
 
 from btlt_ppl.inference import Localizer, across_library_prior
 
@@ -143,8 +142,7 @@ def main() -> None:
                 "targets": {"anytime_updates_per_s": 1e5},
                 "results": results,
                 "device": str(jax.devices()[0]),
-                "machine": platform.machine(),
-                "cpu": cpu_model(),
+                **host(),
                 "jax": jax.__version__,
             },
             indent=2,

@@ -43,14 +43,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
-from gauge import cpu_model, python_gauge
+from gauge import host, python_gauge
 from scipy.special import gammaln
 
 
@@ -117,8 +116,7 @@ def main() -> None:
         "num_tasks": 14,
         "dtype": "float64" if args.x64 else "float32",
         "device": str(jax.devices()[0]),
-        "machine": platform.machine(),
-        "cpu": cpu_model(),
+        **host(),
         "python_gauge_seconds": python_gauge(),
     }
     from btlt_ppl.learning.rollout import default_workers

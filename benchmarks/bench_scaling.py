@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from common import random_library
-from gauge import cpu_model
+from gauge import host
 
 from btlt_ppl.inference import Localizer, across_library_prior
 from btlt_ppl.learning.files import atomic_write
@@ -117,8 +116,7 @@ def main() -> None:
             "max_over_min": max(per_key) / min(per_key),
         },
         "device": str(jax.devices()[0]),
-        "machine": platform.machine(),
-        "cpu": cpu_model(),
+        **host(),
         "jax": jax.__version__,
     }
     text = json.dumps(result, indent=2) + "\n"

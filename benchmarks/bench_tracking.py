@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import jax
@@ -22,7 +21,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
 from common import random_library
-from gauge import cpu_model
+from gauge import host
 
 from btlt_ppl.inference.tracking import Tracker
 
@@ -73,8 +72,7 @@ def main(argv=None) -> dict:
         "num_keys": NUM_KEYS,
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0]),
-        "machine": platform.machine(),
-        "cpu": cpu_model(),
+        **host(),
         "results": results,
     }
     print(json.dumps(out, indent=2))

@@ -2,7 +2,7 @@
 
 Standard library only, so that ``.ci/run`` can print it before the virtual
 environment exists; ``bench_rollout.py`` and ``bench_compile.py`` record it
-too, and every benchmark records :func:`cpu_model`.
+too, and every benchmark records :func:`host`.
 """
 
 from __future__ import annotations
@@ -56,6 +56,11 @@ def cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
     flags = set(fields.get("flags", "").split())
     vector = next((name for name in VECTOR_EXTENSIONS if name in flags), "none")
     return f"{fields.get('model name', platform.machine())} ({vector})"
+
+
+def host() -> dict:
+    """What a benchmark's JSON records of the machine: ``machine`` (:func:`platform.machine`) and ``cpu`` (:func:`cpu_model`)."""
+    return {"machine": platform.machine(), "cpu": cpu_model()}
 
 
 if __name__ == "__main__":
