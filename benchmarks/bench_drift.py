@@ -25,6 +25,9 @@ For each method it reports the largest error over tasks of
 - the log posterior that the float32 ``recompute`` of the same statistics
   reads (``read_error_float32_recompute``), what float32 gives without any
   running sum;
+- with the compensation, the same readings taken in float64 from the
+  float32 sums and their low parts (``held_error``): how exactly the state
+  holds them, apart from the float32 rounding of the answer itself;
 
 over every task, over the tasks within ``NEAR`` nats of the best, and over
 the entries a float32 number can hold to 1e-2 nats (``read_error_holdable``:
@@ -75,6 +78,30 @@ def log_posteriors(localizer, state):
     return read, rounded
 
 
+def held_log_posteriors(localizer, state):
+    """The readings of :func:`log_posteriors` taken in float64 from the float32 sums and their Kahan low parts.
+
+    What the state holds, apart from what a float32 answer can show: a log
+    posterior of -20,000 has a half-ulp of 0.001 in float32 however exactly
+    the sums behind it are kept.
+    """
+    def exact(total, compensation):
+        return np.asarray(total, np.float64) - np.asarray(compensation, np.float64)
+
+    comp = state.compensation
+    sums = {
+        "btlt": exact(state.log_lik_btlt, comp.btlt),
+        "trivial_bayes": exact(state.log_lik_trivial, comp.trivial),
+        "generative": exact(state.log_lik_generative, comp.generative),
+    }
+    held = {m: log_task_posterior(jnp.asarray(x), jnp.asarray(localizer.log_prior, jnp.float64)) for m, x in sums.items()}
+    novel = np.append(sums["btlt"], exact(state.log_lik_novel, comp.novel))
+    held["novel"] = log_task_posterior(jnp.asarray(novel), jnp.asarray(localizer.log_prior_novel, jnp.float64))
+    distance = exact(state.sq_dist_mse, comp.sq_dist)
+    held["mse"] = distance - distance.min()
+    return held
+
+
 def close_library(num_tasks: int, num_keys: int, seed: int = 0) -> NormalGamma:
     """Tasks that all equal task 0 of :func:`random_library` but at about one key in a thousand, float32.
 
@@ -110,6 +137,7 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
         recomputed32 = localizer32.recompute(state)
         read, rounded = log_posteriors(localizer32, state)
         read_recomputed, _ = log_posteriors(localizer32, recomputed32)
+        held = held_log_posteriors(localizer32, state) if compensated else None
         reference, _ = log_posteriors(localizer64, exact)
         rows = {}
         for method, field in {**METHODS, "novel": "log_lik_novel", "mse": "sq_dist_mse"}.items():
@@ -138,6 +166,8 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
                 "entries_holdable": int(holdable.sum()),
                 "read_error_holdable": error(read[method], ref, holdable),
             }
+            if held is not None:
+                rows[method]["held_error"] = error(held[method], ref)
         result["compensated" if compensated else "plain"] = {"seconds_with_compiling": seconds, "methods": rows}
     return result
 

@@ -114,6 +114,18 @@ BUGS = (
         "    nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / n)",
     ),
     Bug(
+        "novel_predictive_rounding_pi_and_log_n_apart_from_btlt",
+        "btlt_ppl/inference/likelihoods.py",
+        "        _log_norm_student(alpha0, beta0)\n        + _half_log_count(n)\n        - 0.5 * jnp.log1p(n / tau0)\n",
+        "        log_gamma_half_ratio(alpha0)\n        - 0.5 * jnp.log(jnp.pi * nu_scale2)\n",
+    ),
+    Bug(
+        "novel_predictive_without_the_prior_spread_in_its_normaliser",
+        "btlt_ppl/inference/likelihoods.py",
+        "        - 0.5 * jnp.log1p(n / tau0)\n",
+        "",
+    ),
+    Bug(
         "ess_without_geyer_monotone_sequence",
         "btlt_ppl/testing/ess.py",
         "    stored = np.where(lowered[..., None], (previous / 2.0)[..., None], stored)",

@@ -189,6 +189,26 @@ class LibraryTables(NamedTuple):
     var_mean: jnp.ndarray
 
 
+def _log_norm_student(alpha, beta):
+    r""":math:`\log\Gamma(\alpha + \tfrac12) - \log\Gamma(\alpha) - \tfrac12\log(2\pi\beta)`: the library's ``log_norm_btlt`` and the new task's alike.
+
+    One expression for both, so that in float32 the rounding of :math:`2\pi`
+    (the same at every key) enters the new task's terms as it enters every
+    library task's, and cancels from the novelty posterior.
+    """
+    return log_gamma_half_ratio(alpha) - 0.5 * jnp.log(2 * jnp.pi * beta)
+
+
+def _half_log_count(n):
+    r""":math:`\tfrac12\log n_k`, the part of every Student-t log density of a mean that depends on the count alone.
+
+    One expression for BTLT's terms and the new task's: float32 rounds
+    :math:`\log n` the same way at every key with the count :math:`n`, and the
+    same rounding in every hypothesis' term cancels from the posteriors.
+    """
+    return 0.5 * jnp.log(n)
+
+
 @jax.jit
 def library_tables(library: NormalGamma) -> LibraryTables:
     theta, tau, alpha, beta = jnp.broadcast_arrays(*library)
@@ -199,7 +219,7 @@ def library_tables(library: NormalGamma) -> LibraryTables:
         alpha=alpha,
         beta=beta,
         inv_two_beta=1 / (2 * beta),
-        log_norm_btlt=log_gamma_half_ratio(alpha) - 0.5 * jnp.log(2 * jnp.pi * beta),
+        log_norm_btlt=_log_norm_student(alpha, beta),
         var_reward=var_reward,
         inv_two_var=1 / (2 * var_reward),
         log_norm_trivial=jnp.log(2 * jnp.pi * var_reward),
@@ -222,7 +242,7 @@ def btlt_term(tables: LibraryTables, scored, count, min_samples):
     n = jnp.where(used, count, 1)
     term = (
         tables.log_norm_btlt
-        + 0.5 * jnp.log(n)
+        + _half_log_count(n)
         - (tables.alpha + 0.5) * jnp.log1p(n * (scored - tables.theta) ** 2 * tables.inv_two_beta)
     )
     return jnp.where(used, term, 0.0)
@@ -261,24 +281,41 @@ def novel_term(prior: NormalGamma, scored, count, min_samples):
     r"""The prior predictive :math:`\log t_{2\alpha_0}(x;\ \theta_0,\ \sqrt{\beta_0/\alpha_0\,(1/\tau_0 + 1/n_k)})`, 0 below ``min_samples``.
 
     With :math:`\nu s^2 = 2\beta_0(1/\tau_0 + 1/n) = (2\beta_0/n)(1 + n/\tau_0)`
-    the Student-t kernel is :math:`\log(1 + (x - \theta_0)^2 / (\nu s^2))`.
+    it is computed as
 
-    :math:`\nu s^2` is computed in the second form. In the first, the
-    rounding of :math:`1/n` is the same at every key with the same count,
-    so in float32 it moves every term the same way and the errors add up
-    over the keys of the localizer's running ``log_lik_novel``. Over the
-    100,000 keys of ``benchmarks/bench_drift.py``'s close library the
-    :math:`\log(1 + \cdot)` part summed to 0.018 nats off in the first form
-    and 0.0002 in the second, whose roundings vary with :math:`\beta_0` and
-    :math:`\tau_0`.
+    .. math::
+
+        \log\Gamma(\alpha_0 + \tfrac12) - \log\Gamma(\alpha_0) - \tfrac12\log(2\pi\beta_0)
+        + \tfrac12\log n - \tfrac12\log(1 + n/\tau_0)
+        - (\alpha_0 + \tfrac12)\log\!\left(1 + \frac{(x - \theta_0)^2}{\nu s^2}\right),
+
+    which in exact arithmetic is :math:`\log\Gamma(\alpha_0 + \tfrac12) -
+    \log\Gamma(\alpha_0) - \tfrac12\log(\pi\nu s^2) - \ldots`. The novelty
+    posterior sets this sum over the keys against BTLT's (:func:`btlt_term`), so
+    in float32 an error that is the same at every key with the same count,
+    or at every key, adds up over the keys instead of cancelling: 2e-8 nats a key is 0.02 nats
+    at :math:`10^6` keys. Three such errors are avoided:
+
+    - :math:`1/n`, rounded alike at every key with the count :math:`n`:
+      :math:`\nu s^2` is formed as :math:`(2\beta_0/n)(1 + n/\tau_0)`, whose
+      roundings vary with :math:`\beta_0` and :math:`\tau_0`;
+    - :math:`\tfrac12\log n` and the rounding of :math:`2\pi`: both are
+      computed by the expressions of BTLT's terms (``_half_log_count``,
+      ``_log_norm_student``), so they enter the new task and every library
+      task alike and cancel from the posterior. The form
+      :math:`-\tfrac12\log(\pi\nu s^2)` left BTLT's rounded
+      :math:`\tfrac12\log n` and its own rounded :math:`\pi` apart:
+      -1.9e-8 to -2.5e-8 nats a key between the two (``benchmarks/bench_drift.py``'s
+      libraries, 10^6 rewards over 100,000 keys).
     """
     theta0, tau0, alpha0, beta0 = prior
     used = count >= min_samples
     n = jnp.where(used, count, 1)
     nu_scale2 = 2 * beta0 / n * (1 + n / tau0)
     term = (
-        log_gamma_half_ratio(alpha0)
-        - 0.5 * jnp.log(jnp.pi * nu_scale2)
+        _log_norm_student(alpha0, beta0)
+        + _half_log_count(n)
+        - 0.5 * jnp.log1p(n / tau0)
         - (alpha0 + 0.5) * jnp.log1p((scored - theta0) ** 2 / nu_scale2)
     )
     return jnp.where(used, term, 0.0)

@@ -18,7 +18,7 @@ from btlt_ppl.inference import (
     novelty_test,
     subjective_prior,
 )
-from btlt_ppl.inference.likelihoods import novel_term
+from btlt_ppl.inference.likelihoods import btlt_term, library_tables, novel_term
 
 # Sums of a few dozen float64 terms, each exact to a few ulps.
 RTOL = 1e-10
@@ -170,21 +170,44 @@ def test_novel_log_likelihood_matches_the_scipy_prior_predictive_of_the_sample_m
 BIAS_COUNTS, BIAS_KEYS = (3, 5, 6, 7, 9, 10, 11, 12), 10_000
 
 
-def float32_term_errors(term_fn):
-    """``[counts, keys]``: ``term_fn``'s float32 novel term less the float64 scipy one at the same float32 inputs."""
-    rng = np.random.default_rng(0)
+def float32_log_odds_errors(novel_fn, seed=0):
+    """``[counts, keys]``: the float32 log-odds of the new task against a library task, less scipy's at the same float32 inputs.
+
+    The log-odds is ``novel_fn``'s float32 term less :func:`btlt_term`'s: what
+    the novelty posterior reads per key (every library task's BTLT term sits
+    against the one new-task term).
+    """
+    rng = np.random.default_rng(seed)
     size = len(BIAS_COUNTS) * BIAS_KEYS
-    # Per-key priors like the across-library fits of benchmarks/bench_drift.py's close library.
-    prior = NormalGamma(*(
-        jnp.asarray(x, jnp.float32)
-        for x in (rng.normal(0, 0.5, size), rng.uniform(200, 500, size), rng.uniform(30, 140, size), rng.uniform(50, 170, size))
-    ))
+
+    def draws(*laws):
+        return NormalGamma(*(jnp.asarray(law(size), jnp.float32) for law in laws))
+
+    # Per-key priors like the across-library fits of benchmarks/bench_drift.py's
+    # close library, and a library task like its tasks (benchmarks/common.py)
+    # but near the data (means N(0, 0.1)): the tasks a posterior turns on, and
+    # whose terms are small enough (float32 noise 3.5e-7 a key) for a bias of
+    # 1e-8 to show over 80,000 keys.
+    prior = draws(lambda k: rng.normal(0, 0.5, k), lambda k: rng.uniform(200, 500, k),
+                  lambda k: rng.uniform(30, 140, k), lambda k: rng.uniform(50, 170, k))
+    task = draws(lambda k: rng.normal(0, 0.1, k), lambda k: rng.uniform(50, 500, k),
+                 lambda k: rng.uniform(25, 250, k), lambda k: rng.uniform(10, 200, k))
     count = jnp.asarray(np.repeat(BIAS_COUNTS, BIAS_KEYS), jnp.float32)
     mean = jnp.asarray(rng.normal(0, 1, size) / np.sqrt(count), jnp.float32)
-    got = np.asarray(jax.jit(term_fn)(prior, mean, count), np.float64)
-    theta0, tau0, alpha0, beta0 = (np.asarray(x, np.float64) for x in prior)
-    n = np.asarray(count, np.float64)
-    want = stats.t.logpdf(np.asarray(mean, np.float64), 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n)))
+
+    @jax.jit
+    def log_odds(prior, task, mean, count):
+        return novel_fn(prior, mean, count) - btlt_term(library_tables(task), mean, count, 1)
+
+    got = np.asarray(log_odds(prior, task, mean, count), np.float64)
+    (theta0, tau0, alpha0, beta0), (theta, _, alpha, beta) = (
+        [np.asarray(x, np.float64) for x in ng] for ng in (prior, task)
+    )
+    n, x = np.asarray(count, np.float64), np.asarray(mean, np.float64)
+    want = (
+        stats.t.logpdf(x, 2 * alpha0, theta0, np.sqrt(beta0 / alpha0 * (1 / tau0 + 1 / n)))
+        - stats.t.logpdf(x, 2 * alpha, theta, np.sqrt(beta / (alpha * n)))
+    )
     return (got - want).reshape(len(BIAS_COUNTS), BIAS_KEYS)
 
 
@@ -193,32 +216,70 @@ def equal_mean_p_value(errors):
     return stats.f_oneway(*errors).pvalue
 
 
-def test_float32_novel_terms_are_not_biased_by_the_count():
-    # The localizer's log_lik_novel adds one term per key: an error that is the
-    # same at every key with the same count adds up over the keys instead of
-    # cancelling. What float32 rounding leaves common to every count (the
-    # rounding of pi, about -1.4e-8 nats per term) does not depend on n; the test
-    # is that the mean error is the same at every count, at a declared
-    # false-alarm rate of 1e-3.
-    errors = float32_term_errors(lambda prior, mean, count: novel_term(prior, mean, count, 1))
-    assert equal_mean_p_value(errors) > 1e-3
+#: The mean per-key error of the log-odds that the check allows: 1e-8 nats a
+#: key adds up to issue 19's 1e-2 nats at 10^6 keys.
+MEAN_ERROR_BOUND = 1e-8
+
+
+def unbiased(errors):
+    """Whether float32's per-key log-odds errors show no bias, at a declared false-alarm rate of 1e-3 each.
+
+    Every count's mean error is the same (one-way ANOVA, p > 1e-3), and the
+    99.9 % confidence interval of the mean over all keys (Student's t) lies
+    within :data:`MEAN_ERROR_BOUND`. What is left of float32's rounding is
+    not tested as zero: XLA's CPU ``log`` is itself biased by 0.03-0.04 ulp
+    (about 3e-9 relative) and ``log1p`` by up to 0.03 ulp, and the two terms'
+    kernels take different arguments.
+    """
+    flat = np.ravel(errors)
+    half_width = stats.t.ppf(1 - 5e-4, flat.size - 1) * flat.std(ddof=1) / np.sqrt(flat.size)
+    return equal_mean_p_value(errors) > 1e-3 and abs(flat.mean()) + half_width < MEAN_ERROR_BOUND
+
+
+def test_float32_novelty_log_odds_are_not_biased_by_the_count_or_a_constant():
+    # The localizer's log_lik_novel adds one term per key and the novelty
+    # posterior sets it against BTLT's sums: an error that is the same at
+    # every key with the same count, or at every key, adds up over the keys
+    # instead of cancelling. Measured: ANOVA p = 0.48, mean -4.9e-10 with a
+    # 99.9 % half-width of 4.1e-9, against the bound 1e-8 (seeds 1 and 2:
+    # p = 0.05 and 0.35, mean plus half-width at most 7e-9).
+    assert unbiased(float32_log_odds_errors(lambda prior, mean, count: novel_term(prior, mean, count, 1)))
+
+
+def one_log_form(nu_scale2):
+    """A planted new-task term, ``-1/2 log(pi nu s^2)`` in one logarithm, with ``nu s^2 = nu_scale2(beta0, tau0, n)``."""
+
+    def term(prior, mean, count):
+        theta0, tau0, alpha0, beta0 = prior
+        scale2 = nu_scale2(beta0, tau0, count)
+        return (
+            log_gamma_half_ratio(alpha0)
+            - 0.5 * jnp.log(jnp.pi * scale2)
+            - (alpha0 + 0.5) * jnp.log1p((mean - theta0) ** 2 / scale2)
+        )
+
+    return term
 
 
 def test_the_count_bias_check_catches_the_rounded_reciprocal_of_the_count():
     # Planted: nu s^2 = 2 beta0 (1/tau0 + 1/n), whose float32 1/n is rounded
-    # the same way at every key with that count (the form before this check).
-    def reciprocal_form(prior, mean, count):
-        theta0, tau0, alpha0, beta0 = prior
-        nu_scale2 = 2 * beta0 * (1 / tau0 + 1 / count)
-        return (
-            log_gamma_half_ratio(alpha0)
-            - 0.5 * jnp.log(jnp.pi * nu_scale2)
-            - (alpha0 + 0.5) * jnp.log1p((mean - theta0) ** 2 / nu_scale2)
-        )
+    # the same way at every key with that count (the form before stop 35).
+    errors = float32_log_odds_errors(one_log_form(lambda beta0, tau0, n: 2 * beta0 * (1 / tau0 + 1 / n)))
+    assert not unbiased(errors)
+    # Far below the check's 1e-3, so the check does not fail it by chance:
+    # measured p = 2e-17 (seeds 1 and 2: 2e-19 and 8e-11).
+    assert equal_mean_p_value(errors) < 1e-10
 
-    # Far below the check's 1e-3, so the check does not pass it by chance:
-    # the old form measured p = 7e-33 here (1e-47 to 3e-34 over seeds 0-2).
-    assert equal_mean_p_value(float32_term_errors(reciprocal_form)) < 1e-10
+
+def test_the_bias_check_catches_a_new_task_term_that_rounds_pi_and_log_n_its_own_way():
+    # Planted: -1/2 log(pi nu s^2) in one logarithm (the form of stop 35), whose
+    # float32 pi and log n are rounded apart from BTLT's 2 pi and 1/2 log n.
+    errors = float32_log_odds_errors(one_log_form(lambda beta0, tau0, n: 2 * beta0 / n * (1 + n / tau0)))
+    assert not unbiased(errors)
+    # Beyond both of the check's margins, so it does not fail by chance:
+    # measured p = 7e-14 and a mean of -1.6e-8 (seeds 1 and 2: p = 1e-7 and
+    # 4e-8, means -1.6e-8 and -1.8e-8, each 99.9 % half-width 4e-9).
+    assert equal_mean_p_value(errors) < 1e-6 and np.mean(errors) < -MEAN_ERROR_BOUND
 
 
 def test_novel_task_prior_is_never_more_certain_than_the_library():
