@@ -25,9 +25,12 @@ For each method it reports the largest error over tasks of
 - the log posterior that the float32 ``recompute`` of the same statistics
   reads (``read_error_float32_recompute``), what float32 gives without any
   running sum;
-- with the compensation, the same readings taken in float64 from the
-  float32 sums and their low parts (``held_error``): how exactly the state
-  holds them, apart from the float32 rounding of the answer itself;
+- with the compensation, the localizer's own readings of the float32 sums
+  and their low parts, cast to float64 (``held_error``): how exactly the
+  state holds them, apart from the float32 rounding of the answer itself.
+  For MSE that reading is offset from the *rounded* minimum, ``(d_i - m) -
+  c_i`` with ``m = min_j d_j``, so it also carries the minimum's own low part
+  ``c_j``, which the posteriors' normalisation removes;
 
 over every task, over the tasks within ``NEAR`` nats of the best, and over
 the entries a float32 number can hold to 1e-2 nats (``read_error_holdable``:
@@ -78,28 +81,9 @@ def log_posteriors(localizer, state):
     return read, rounded
 
 
-def held_log_posteriors(localizer, state):
-    """The readings of :func:`log_posteriors` taken in float64 from the float32 sums and their Kahan low parts.
-
-    What the state holds, apart from what a float32 answer can show: a log
-    posterior of -20,000 has a half-ulp of 0.001 in float32 however exactly
-    the sums behind it are kept.
-    """
-    def exact(total, compensation):
-        return np.asarray(total, np.float64) - np.asarray(compensation, np.float64)
-
-    comp = state.compensation
-    sums = {
-        "btlt": exact(state.log_lik_btlt, comp.btlt),
-        "trivial_bayes": exact(state.log_lik_trivial, comp.trivial),
-        "generative": exact(state.log_lik_generative, comp.generative),
-    }
-    held = {m: log_task_posterior(jnp.asarray(x), jnp.asarray(localizer.log_prior, jnp.float64)) for m, x in sums.items()}
-    novel = np.append(sums["btlt"], exact(state.log_lik_novel, comp.novel))
-    held["novel"] = log_task_posterior(jnp.asarray(novel), jnp.asarray(localizer.log_prior_novel, jnp.float64))
-    distance = exact(state.sq_dist_mse, comp.sq_dist)
-    held["mse"] = distance - distance.min()
-    return held
+def in_float64(tree):
+    """``tree`` (a localizer or its state) with every floating-point leaf cast to float64, the rest as they are."""
+    return jax.tree.map(lambda x: x.astype(jnp.float64) if jnp.issubdtype(x.dtype, jnp.floating) else x, tree)
 
 
 def close_library(num_tasks: int, num_keys: int, seed: int = 0) -> NormalGamma:
@@ -113,16 +97,12 @@ def close_library(num_tasks: int, num_keys: int, seed: int = 0) -> NormalGamma:
     return NormalGamma(*(jnp.asarray(np.where(differs, x, x[:1]), jnp.float32) for x in base))
 
 
-def as64(ng: NormalGamma) -> NormalGamma:
-    return NormalGamma(*(jnp.asarray(x, jnp.float64) for x in ng))
-
-
 def measure(library32: NormalGamma, pairs, rewards) -> dict:
     """Errors of the float32 sums and readings, compensated and plain, against the float64 recompute."""
     prior32, novel32 = across_library_prior(library32), novel_task_prior(library32)
-    library64 = as64(library32)
+    library64 = in_float64(library32)
     # The float32 run's own priors in float64, so that the reference differs only in accumulation and evaluation.
-    localizer64 = Localizer.build(library64, as64(prior32), novel_prior=as64(novel32))
+    localizer64 = Localizer.build(library64, in_float64(prior32), novel_prior=in_float64(novel32))
     # The priors fitted in float64 instead: how far fitting them in float32 moves the exact sums (``prior_fit_shift``).
     refit64 = Localizer.build(library64, across_library_prior(library64))
     result = {}
@@ -131,13 +111,16 @@ def measure(library32: NormalGamma, pairs, rewards) -> dict:
         start = time.perf_counter()
         state = jax.block_until_ready(replay_state(localizer32, pairs, rewards))
         seconds = time.perf_counter() - start
-        stats64 = jax.tree.map(lambda x: x.astype(jnp.float64), state.stats)
+        stats64 = in_float64(state.stats)
         exact = localizer64.recompute(localizer64.init()._replace(stats=stats64))
         refit = refit64.recompute(refit64.init()._replace(stats=stats64))
         recomputed32 = localizer32.recompute(state)
         read, rounded = log_posteriors(localizer32, state)
         read_recomputed, _ = log_posteriors(localizer32, recomputed32)
-        held = held_log_posteriors(localizer32, state) if compensated else None
+        # What the state holds, apart from what a float32 answer can show (a log
+        # posterior of -20,000 has a half-ulp of 0.001 in float32): the
+        # localizer's own readings of the float32 sums and low parts in float64.
+        held = log_posteriors(in_float64(localizer32), in_float64(state))[0] if compensated else None
         reference, _ = log_posteriors(localizer64, exact)
         rows = {}
         for method, field in {**METHODS, "novel": "log_lik_novel", "mse": "sq_dist_mse"}.items():

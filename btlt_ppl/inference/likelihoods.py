@@ -291,10 +291,10 @@ def novel_term(prior: NormalGamma, scored, count, min_samples):
 
     which in exact arithmetic is :math:`\log\Gamma(\alpha_0 + \tfrac12) -
     \log\Gamma(\alpha_0) - \tfrac12\log(\pi\nu s^2) - \ldots`. The novelty
-    posterior sets this sum over the keys against BTLT's (:func:`btlt_term`), so
-    in float32 an error that is the same at every key with the same count,
-    or at every key, adds up over the keys instead of cancelling: 2e-8 nats a key is 0.02 nats
-    at :math:`10^6` keys. Three such errors are avoided:
+    posterior sets this sum over the keys against BTLT's (:func:`btlt_term`),
+    so in float32 an error that is the same at every key with the same count,
+    or at every key, adds up over the keys instead of cancelling: 2e-8 nats
+    a key is 0.02 nats at :math:`10^6` keys. Three such errors are avoided:
 
     - :math:`1/n`, rounded alike at every key with the count :math:`n`:
       :math:`\nu s^2` is formed as :math:`(2\beta_0/n)(1 + n/\tau_0)`, whose
@@ -305,8 +305,9 @@ def novel_term(prior: NormalGamma, scored, count, min_samples):
       task alike and cancel from the posterior. The form
       :math:`-\tfrac12\log(\pi\nu s^2)` left BTLT's rounded
       :math:`\tfrac12\log n` and its own rounded :math:`\pi` apart:
-      -1.9e-8 to -2.5e-8 nats a key between the two (``benchmarks/bench_drift.py``'s
-      libraries, 10^6 rewards over 100,000 keys).
+      -1.9e-8 to -2.5e-8 nats a key between the two
+      (``benchmarks/bench_drift.py``'s libraries, 10^6 rewards over 100,000
+      keys).
     """
     theta0, tau0, alpha0, beta0 = prior
     used = count >= min_samples

@@ -180,18 +180,18 @@ def float32_log_odds_errors(novel_fn, seed=0):
     rng = np.random.default_rng(seed)
     size = len(BIAS_COUNTS) * BIAS_KEYS
 
-    def draws(*laws):
-        return NormalGamma(*(jnp.asarray(law(size), jnp.float32) for law in laws))
+    def float32(*fields):
+        return NormalGamma(*(jnp.asarray(x, jnp.float32) for x in fields))
 
     # Per-key priors like the across-library fits of benchmarks/bench_drift.py's
     # close library, and a library task like its tasks (benchmarks/common.py)
     # but near the data (means N(0, 0.1)): the tasks a posterior turns on, and
     # whose terms are small enough (float32 noise 3.5e-7 a key) for a bias of
     # 1e-8 to show over 80,000 keys.
-    prior = draws(lambda k: rng.normal(0, 0.5, k), lambda k: rng.uniform(200, 500, k),
-                  lambda k: rng.uniform(30, 140, k), lambda k: rng.uniform(50, 170, k))
-    task = draws(lambda k: rng.normal(0, 0.1, k), lambda k: rng.uniform(50, 500, k),
-                 lambda k: rng.uniform(25, 250, k), lambda k: rng.uniform(10, 200, k))
+    prior = float32(rng.normal(0, 0.5, size), rng.uniform(200, 500, size),
+                    rng.uniform(30, 140, size), rng.uniform(50, 170, size))
+    task = float32(rng.normal(0, 0.1, size), rng.uniform(50, 500, size),
+                   rng.uniform(25, 250, size), rng.uniform(10, 200, size))
     count = jnp.asarray(np.repeat(BIAS_COUNTS, BIAS_KEYS), jnp.float32)
     mean = jnp.asarray(rng.normal(0, 1, size) / np.sqrt(count), jnp.float32)
 
