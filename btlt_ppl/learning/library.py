@@ -438,17 +438,35 @@ def sample_pair_stats(
     )
 
 
+#: XLA's options for the learner's value iteration: XLA's default backend
+#: optimisation level (3), whatever ``XLA_FLAGS`` ask for. Its sweeps run
+#: 5 to 6 times slower at level 0 (a 14-task 10 x 10 library: 2.3 s against
+#: 0.4 s), which the test suite's fast-compile level would pay at every
+#: build, while the program itself compiles in about half a second at either level.
+SOLVE_COMPILER_OPTIONS = {"xla_backend_optimization_level": 3}
+
+
 @partial(jax.jit, static_argnames=("world", "samples_per_pair", "reward_key"))
-def _learn_tasks(keys, tasks, prior, gamma, world, samples_per_pair, reward_key):
-    """Posteriors and Q* of every task; compiled once per world, size and keying."""
+def _learn_posteriors(keys, tasks, prior, world, samples_per_pair, reward_key):
+    """Posteriors of every task; compiled once per world, size and keying."""
 
     def learn(args):
         key, params = args
-        stats = sample_pair_stats(key, world, params, samples_per_pair, reward_key)
-        return posterior(prior, stats), value_iteration(world, params, gamma=gamma)
+        return posterior(prior, sample_pair_stats(key, world, params, samples_per_pair, reward_key))
 
-    # lax.map, not vmap: one task's value iteration in memory at a time.
     return jax.lax.map(learn, (keys, tasks))
+
+
+@partial(jax.jit, static_argnames="world", compiler_options=SOLVE_COMPILER_OPTIONS)
+def _solve_tasks(tasks, gamma, world):
+    """Q* of every task (value iteration), at :data:`SOLVE_COMPILER_OPTIONS`; compiled once per world."""
+    # lax.map, not vmap: one task's value iteration in memory at a time.
+    return jax.lax.map(lambda params: value_iteration(world, params, gamma=gamma), tasks)
+
+
+def _learn_tasks(keys, tasks, prior, gamma, world, samples_per_pair, reward_key):
+    """Posteriors and Q* of every task, as two programs: :func:`_learn_posteriors` and :func:`_solve_tasks`."""
+    return _learn_posteriors(keys, tasks, prior, world, samples_per_pair, reward_key), _solve_tasks(tasks, gamma, world)
 
 
 def build_library(

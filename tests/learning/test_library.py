@@ -1,5 +1,7 @@
 """The task library: thorough learning, file format, bad input."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,6 +12,7 @@ from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.suites import four_corner_suite
 from btlt_ppl.inference.normal_gamma import RewardStats, posterior, reward_stats, variance_mean
 from btlt_ppl.inference.priors import subjective_prior
+from btlt_ppl.learning.agents import value_iteration
 from btlt_ppl.learning.files import content_checksum
 from btlt_ppl.learning.library import (
     DEFAULT_LIBRARY_PRIOR,
@@ -62,6 +65,22 @@ def test_library_expected_variance_tracks_the_exact_variance(suite, library):
 def test_value_iteration_policies_differ_between_tasks(library):
     greedy = library.q_values.argmax(-1)
     assert (greedy[0] != greedy[1]).any() or (greedy[0] != greedy[2]).any()
+
+
+def test_q_values_are_value_iterations_at_this_processs_xla_level(suite, library):
+    # The learner compiles its value iteration at XLA's default level whatever
+    # XLA_FLAGS say (SOLVE_COMPILER_OPTIONS: sweeps 5-6 times faster under the
+    # default suite's level 0). At the default level (the CLI's, and
+    # ``pytest -m slow``'s) the Q-values are those of value iteration jitted
+    # plainly, bit for bit; under level 0 the two programs are compiled at
+    # different levels, and where LLVM contracts a multiply-add a last bit may
+    # differ (72 of 1,536 entries by at most 2.7e-15 here).
+    plain = jax.jit(lambda tasks, gamma: jax.lax.map(lambda p: value_iteration(suite.world, p, gamma), tasks))
+    q = plain(jax.tree.map(jnp.asarray, suite.params), 0.95)
+    if "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", ""):
+        np.testing.assert_allclose(library.q_values, q, rtol=1e-14, atol=1e-14)
+    else:
+        np.testing.assert_array_equal(library.q_values, q)
 
 
 def test_save_load_round_trips_bit_for_bit(library, tmp_path):
