@@ -5,8 +5,9 @@ IEEE operations. A few tests compare programs that XLA compiled for different
 shapes bit for bit (seeds split over threads, a seed alone against a batch,
 thinned and final records against the full one, a sweep in chunks of any
 size), or check the compiled program itself (no key-sized copy, float32 drift
-within a few ulps). Those hold for the programs that users run only if they
-hold at XLA's default level. Here they run at that level, in a fresh process.
+within a few ulps, the learner's Q-values against a plainly jitted value
+iteration). Those hold for the programs that users run only if they hold at
+XLA's default level. Here they run at that level, in a fresh process.
 """
 
 import os
@@ -27,6 +28,7 @@ CODEGEN_SENSITIVE = (
     "tests/learning/test_rollout_record.py",
     "tests/validation/test_distributed.py::test_result_is_identical_whatever_the_chunking",
     "tests/inference/test_localizer_cost.py",
+    "tests/learning/test_library.py::test_q_values_are_value_iterations_at_this_processs_xla_level",
 )
 
 
