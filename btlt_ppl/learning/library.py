@@ -464,11 +464,6 @@ def _solve_tasks(tasks, gamma, world):
     return jax.lax.map(lambda params: value_iteration(world, params, gamma=gamma), tasks)
 
 
-def _learn_tasks(keys, tasks, prior, gamma, world, samples_per_pair, reward_key):
-    """Posteriors and Q* of every task, as two programs: :func:`_learn_posteriors` and :func:`_solve_tasks`."""
-    return _learn_posteriors(keys, tasks, prior, world, samples_per_pair, reward_key), _solve_tasks(tasks, gamma, world)
-
-
 def build_library(
     tasks,
     world: GridWorld | None = None,
@@ -535,11 +530,10 @@ def build_library(
         raise ValueError(f"names must have one entry per task ({num_tasks}); got {len(names)}")
 
     keys = jax.random.split(key, num_tasks)
-    post, q = _learn_tasks(
-        keys, jax.tree.map(jnp.asarray, tasks), prior, gamma, world, int(samples_per_pair), reward_key
-    )
+    params = jax.tree.map(jnp.asarray, tasks)
+    post = _learn_posteriors(keys, params, prior, world, int(samples_per_pair), reward_key)
     post = NormalGamma(*(np.asarray(x) for x in post))
-    q = np.asarray(q)
+    q = np.asarray(_solve_tasks(params, gamma, world))
     return TaskLibrary(
         world=world,
         tasks=tasks,

@@ -70,11 +70,15 @@ def test_value_iteration_policies_differ_between_tasks(library):
 def test_q_values_are_value_iterations_at_this_processs_xla_level(suite, library):
     # The learner compiles its value iteration at XLA's default level whatever
     # XLA_FLAGS say (SOLVE_COMPILER_OPTIONS: sweeps 5-6 times faster under the
-    # default suite's level 0). At the default level (the CLI's, and
-    # ``pytest -m slow``'s) the Q-values are those of value iteration jitted
+    # default suite's level 0). At the default level (the CLI's, and the rerun
+    # in tests/test_compile_levels.py) the Q-values are those of value iteration jitted
     # plainly, bit for bit; under level 0 the two programs are compiled at
     # different levels, and where LLVM contracts a multiply-add a last bit may
-    # differ (72 of 1,536 entries by at most 2.7e-15 here).
+    # differ (72 of 1,536 entries by at most 2.7e-15 here). A sweep contracts
+    # earlier differences by gamma and adds about an ulp of |Q|, so they stay
+    # within 1/(1 - gamma) = 20 ulps; rtol 1e-14 is 45 float64 ulps. The
+    # Q-values' own check is value iteration's against the dense model
+    # (tests/learning/test_agents.py).
     plain = jax.jit(lambda tasks, gamma: jax.lax.map(lambda p: value_iteration(suite.world, p, gamma), tasks))
     q = plain(jax.tree.map(jnp.asarray, suite.params), 0.95)
     if "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", ""):
