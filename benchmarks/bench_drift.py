@@ -28,9 +28,11 @@ For each method it reports the largest error over tasks of
 - with the compensation, the localizer's own readings of the float32 sums
   and their low parts, cast to float64 (``held_error``): how exactly the
   state holds them, apart from the float32 rounding of the answer itself.
-  For MSE that reading is offset from the *rounded* minimum, ``(d_i - m) -
-  c_i`` with ``m = min_j d_j``, so it also carries the minimum's own low part
-  ``c_j``, which the posteriors' normalisation removes;
+  For MSE the offsets ``(d_i - m) - c_i`` from the rounded minimum ``m``
+  are taken again from their own minimum (``Localizer.distance_offsets``),
+  so the smallest distance's low part ``c_j`` cancels, as the posteriors'
+  normalisation cancels theirs (until stop 38 it did not: MSE's
+  ``held_error`` was that ``c_j``, 0.0027 with random tasks);
 
 over every task, over the tasks within ``NEAR`` nats of the best, and over
 the entries a float32 number can hold to 1e-2 nats (``read_error_holdable``:

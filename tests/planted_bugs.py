@@ -102,6 +102,12 @@ BUGS = (
         "        return total",
     ),
     Bug(
+        "distance_offsets_from_the_rounded_minimum",
+        "btlt_ppl/inference/localizer.py",
+        "            return offsets - jnp.min(offsets)\n",
+        "            return offsets\n",
+    ),
+    Bug(
         "novel_predictive_without_prior_spread",
         "btlt_ppl/inference/likelihoods.py",
         "    nu_scale2 = 2 * beta0 / n * (1 + n / tau0)",

@@ -709,9 +709,18 @@ class Localizer:
         return jnp.exp(self.log_posterior(state, method))
 
     def distance_offsets(self, state: LocalizerState):
-        r"""MSE's distances less their minimum, :math:`d_i - \min_j d_j`, ``[n_tasks]`` (Kahan low parts included when compensated)."""
+        r"""MSE's distances less their minimum, :math:`d_i - \min_j d_j`, ``[n_tasks]``: 0 at MSE's best task.
+
+        Compensated, the distances are first read as offsets from their
+        rounded minimum with their Kahan low parts, :math:`o_i = (s_i - m) -
+        c_i` (:func:`_offsets`), whose minimum is the smallest distance's own
+        :math:`-c_j`, not 0; the offsets are then taken from that minimum,
+        :math:`o_i - \min_j o_j`, which rounds only to half an ulp of each
+        offset itself, however large the distances have grown.
+        """
         if self.compensated:
-            return _offsets(state.sq_dist_mse, state.compensation.sq_dist, jnp.min)
+            offsets = _offsets(state.sq_dist_mse, state.compensation.sq_dist, jnp.min)
+            return offsets - jnp.min(offsets)
         return state.sq_dist_mse - jnp.min(state.sq_dist_mse)
 
     def best_task(self, state: LocalizerState, method: str = "btlt"):

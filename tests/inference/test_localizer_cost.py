@@ -157,6 +157,24 @@ def test_plain_float32_sums_drift_past_that_bound(drift):
     assert np.any(error > 8 * 2.0**-24 * np.abs(exact))
 
 
+def test_compensated_distance_offsets_are_zero_at_mses_best_task_and_hold_the_exact_offsets(drift, localizer32):
+    states, reference = drift
+    state = states[True]
+    offsets = np.asarray(localizer32.distance_offsets(state), np.float64)
+    exact_d = np.asarray(reference.sq_dist_mse)
+    exact = exact_d - np.min(exact_d)
+    best = int(localizer32.best_task(state, "mse"))
+    # What lets the first check fail: the smallest distance's Kahan low part
+    # is not 0, so offsets from the rounded minimum alone would read -c_j there.
+    assert state.compensation.sq_dist[best] != 0
+    assert best == int(np.argmin(exact_d))
+    assert offsets[best] == 0 and np.min(offsets) == 0
+    # Each distance holds to 8 eps |d| (the sums' test above), both of a
+    # difference do, and the float32 answer adds half an ulp of itself.
+    bound = 8 * 2.0**-24 * (np.abs(exact_d) + np.abs(exact_d[best])) + 2.0**-24 * exact
+    assert np.all(np.abs(offsets - exact) <= bound), (offsets - exact, bound)
+
+
 @pytest.fixture(scope="module")
 def close_drift():
     """8 tasks equal to task 0 but at one key in twenty, after 20,000 float32 updates, and the float64 recompute."""
