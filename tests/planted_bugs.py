@@ -104,8 +104,8 @@ BUGS = (
     Bug(
         "distance_offsets_from_the_rounded_minimum",
         "btlt_ppl/inference/localizer.py",
-        "            return offsets - jnp.min(offsets)\n",
-        "            return offsets\n",
+        "        return distances - jnp.min(distances)\n",
+        "        return distances if self.compensated else distances - jnp.min(distances)\n",
     ),
     Bug(
         "novel_predictive_without_prior_spread",

@@ -711,17 +711,15 @@ class Localizer:
     def distance_offsets(self, state: LocalizerState):
         r"""MSE's distances less their minimum, :math:`d_i - \min_j d_j`, ``[n_tasks]``: 0 at MSE's best task.
 
-        Compensated, the distances are first read as offsets from their
-        rounded minimum with their Kahan low parts, :math:`o_i = (s_i - m) -
-        c_i` (:func:`_offsets`), whose minimum is the smallest distance's own
-        :math:`-c_j`, not 0; the offsets are then taken from that minimum,
-        :math:`o_i - \min_j o_j`, which rounds only to half an ulp of each
-        offset itself, however large the distances have grown.
+        The distances are read as :meth:`best_task` reads them
+        (:meth:`_exact`); compensated, that is :math:`o_i = (s_i - m) - c_i`
+        from the rounded minimum :math:`m` (:func:`_offsets`), whose minimum
+        is the smallest distance's own :math:`-c_j`, not 0. Taking them once
+        more from their minimum, :math:`o_i - \min_j o_j`, rounds only to half
+        an ulp of each offset itself, however large the distances have grown.
         """
-        if self.compensated:
-            offsets = _offsets(state.sq_dist_mse, state.compensation.sq_dist, jnp.min)
-            return offsets - jnp.min(offsets)
-        return state.sq_dist_mse - jnp.min(state.sq_dist_mse)
+        distances = self._exact(state.sq_dist_mse, state.compensation.sq_dist, jnp.min)
+        return distances - jnp.min(distances)
 
     def best_task(self, state: LocalizerState, method: str = "btlt"):
         r""":math:`g = \arg\max_i P(T_i)` by a method of :data:`POSTERIOR_METHODS`, or ``"mse"``'s :math:`\arg\min_i d_i`."""

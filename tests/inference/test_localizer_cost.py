@@ -157,11 +157,30 @@ def test_plain_float32_sums_drift_past_that_bound(drift):
     assert np.any(error > 8 * 2.0**-24 * np.abs(exact))
 
 
-def test_compensated_distance_offsets_are_zero_at_mses_best_task_and_hold_the_exact_offsets(drift, localizer32):
-    states, reference = drift
+def mse_distances(library, prior, stats, min_samples):
+    r"""Section 3's MSE distances in numpy float64: :math:`d_i = \sum_{n_k \ge m} (E[M_k] - \theta_i)^2`.
+
+    :math:`E[M_k] = (\tau_0\theta_0 + n_k\bar r_k)/(\tau_0 + n_k)`, the target's
+    conjugate posterior mean (section 2), :math:`m` = ``min_samples``.
+    """
+    count, mean = np.asarray(stats.count, np.float64), np.asarray(stats.mean, np.float64)
+    theta0, tau0 = np.asarray(prior.theta), np.asarray(prior.tau)
+    target_mean = (tau0 * theta0 + count * mean) / (tau0 + count)
+    squared = np.where(count >= min_samples, (target_mean - np.asarray(library.theta)) ** 2, 0.0)
+    return squared.sum(axis=-1)
+
+
+def test_compensated_distance_offsets_are_zero_at_mses_best_task_and_hold_the_exact_offsets(
+    drift, localizer32, localizer64
+):
+    states, _ = drift
     state = states[True]
     offsets = np.asarray(localizer32.distance_offsets(state), np.float64)
-    exact_d = np.asarray(reference.sq_dist_mse)
+    # The exact distances of the float32 run's statistics, over the float64
+    # library and target prior of the float64 reference (as the sums' test).
+    exact_d = mse_distances(
+        make_library(jnp.float64), localizer64.target_prior, state.stats, int(localizer64.min_samples)
+    )
     exact = exact_d - np.min(exact_d)
     best = int(localizer32.best_task(state, "mse"))
     # What lets the first check fail: the smallest distance's Kahan low part
