@@ -1,7 +1,7 @@
 """This tree's rollout against another commit's, in alternated processes, in one sitting; prints one JSON object.
 
 This machine's speed drifts by up to 2 times within minutes, and not alike for
-every program: at stop 41 the rollouts ran 1.4 to 1.6 times slower than at
+every program: at stop 41 the rollouts ran 1.2 to 1.6 times slower than at
 stop 40 while the Python gauge read the same. An absolute figure in
 ``rollout.json`` therefore compares only with figures of the same sitting.
 This script measures the one ratio that does not drift: the same rollout, in
