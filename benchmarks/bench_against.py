@@ -10,7 +10,8 @@ fresh process, the two alternated ``--rounds`` times, so that each round's
 two processes share one stretch of the machine's time.
 
 The rollout is ``bench_rollout.py``'s ``pair_final`` run, which every commit
-since stop 24 can run: the four-corner suite's 14 tasks (10 x 10 grid, slip
+since ``c3a9975`` (which added ``record=``) can run; run at ``8af38d3`` and
+``1233755``: the four-corner suite's 14 tasks (10 x 10 grid, slip
 0.1, a library of 10,000 samples a pair), 256 seeds x 2,000 steps of random
 exploration, all of the commit's default methods, ``record="final"``,
 float32, the commit's default ``workers``. Each process compiles it once,
@@ -21,7 +22,8 @@ their median. The commits may differ in what a step computes (a later
 commit's fixes): the ratio is what the same call costs, not the same bits.
 
 Usage: ``python benchmarks/bench_against.py --commit REV [--rounds R] [--repeats N]``.
-Exit status 2 when ``REV`` is not a commit of this repository.
+Exit status 2, with a one-line message, when ``REV`` is not a commit of this
+repository, its worktree cannot be made, or either tree's rollout fails.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from gauge import host, python_gauge
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: What each process runs: only the API that every commit since stop 24 has.
+#: What each process runs: only the API that every commit since ``c3a9975`` has.
 CHILD = """
 import json, sys, time
 import jax, numpy as np
@@ -83,6 +85,25 @@ def _time_tree(tree: Path, seeds: int, steps: int, repeats: int) -> dict:
     return result
 
 
+def _alternate(commit: str, args) -> list:
+    """``args.rounds`` rounds, each this tree's process and then ``commit``'s (in a temporary worktree)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        other = Path(tmp) / "tree"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", "-q", str(other), commit], cwd=ROOT, check=True, capture_output=True
+        )
+        try:
+            rounds = []
+            for _ in range(args.rounds):
+                mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
+                theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
+                rounds.append({"this_tree": mine, "commit": theirs})
+                print(f"this tree {mine['best_ns']:.1f} ns, {commit} {theirs['best_ns']:.1f} ns an agent-step", file=sys.stderr)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, check=False)
+    return rounds
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--commit", required=True, help="the commit to time against (any git revision)")
@@ -107,18 +128,12 @@ def main() -> int:
     result = {"this_tree": head, "this_tree_dirty": bool(dirty), "commit": commit, "seeds": args.seeds, "steps": args.steps}
     result.update(host())
     result["python_gauge_seconds"] = python_gauge()
-    with tempfile.TemporaryDirectory() as tmp:
-        other = Path(tmp) / "tree"
-        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(other), commit], cwd=ROOT, check=True)
-        try:
-            rounds = []
-            for _ in range(args.rounds):
-                mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
-                theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
-                rounds.append({"this_tree": mine, "commit": theirs})
-                print(f"this tree {mine['best_ns']:.1f} ns, {commit} {theirs['best_ns']:.1f} ns an agent-step", file=sys.stderr)
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, check=False)
+    try:
+        rounds = _alternate(commit, args)
+    except (RuntimeError, subprocess.CalledProcessError) as err:
+        detail = (err.stderr or "").strip() if isinstance(err, subprocess.CalledProcessError) else ""
+        print(f"bench_against: {err}{': ' + detail if detail else ''}", file=sys.stderr)
+        return 2
     for side in ("this_tree", "commit"):
         result[f"{side}_best_ns"] = [r[side]["best_ns"] for r in rounds]
         result[f"{side}_median_ns"] = [r[side]["median_ns"] for r in rounds]
