@@ -89,9 +89,19 @@ TITLE = "Tasks that change without warning: the tracking filter against restarte
 
 METRICS = ("detection_rate", "median_delay", "false_switches_per_10k", "segment_end_accuracy", "step_accuracy")
 EPSILON = 0.1
-NUM_RUNS = 32  # novel runs the filter keeps (TrackerInfo.log_pruned measures what is dropped)
-#: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS costs.
-REFERENCE_RUNS = 128
+#: Novel runs the filter keeps (TrackerInfo.log_pruned measures what is dropped). The entry
+#: time of a novel visit stays uncertain for as long as the agent meets only rewards that
+#: every task shares (walls), so many runs are nearly equally probable; keeping too few
+#: drops the one that entered at the switch, and the filter then misses the novel task for
+#: the rest of the visit. Against 2,048 runs in float64 (seed 0, slip 0.01, h = 1e-3), the
+#: share of steps labelled alike, lowest run: quick 32 runs 0.946, 128 0.995, 256 1.0;
+#: paper (12 runs of 20,000 steps) 32 0.951, 128 0.975, 256 0.995, 512 0.9998. Over the whole
+#: paper profile 256 runs still fall to 0.981 in one run of 108 (README, "Bounded runs").
+NUM_RUNS = 256
+#: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS
+#: costs: in the measurements above 1,024 runs label every step as 2,048 do, and their log
+#: evidences differ by at most 1e-4 nats (128 runs, the reference before, by up to 7.5).
+REFERENCE_RUNS = 1024
 NOVEL_POOL = 8
 CLIP = 10.0
 #: "Most runs" for the recovered h: a rate estimated from the 5-50 switches of

@@ -269,7 +269,7 @@ class Tracker:
     novel_prior: NormalGamma
     log_init: jnp.ndarray
     switch_prob: jnp.ndarray
-    num_runs: int = 32
+    num_runs: int = 256
 
     @classmethod
     def build(
@@ -279,7 +279,7 @@ class Tracker:
         novel_prior: NormalGamma | None = None,
         log_prior=None,
         prior_novel=None,
-        num_runs: int = 32,
+        num_runs: int = 256,
     ) -> Tracker:
         r"""Check the arguments and precompute the library's predictive tables.
 
@@ -300,10 +300,10 @@ class Tracker:
             :math:`\rho = \pi_{n+1} \in (0, 1)`; default :math:`1/(n + 1)`.
         num_runs : int
             :math:`R \ge 0`, the novel runs kept; at least the number of rewards
-            for the exact filter, 0 for no novel task. Default 32, the
-            setting the tracking suite validates: against the exact filter
-            on 60-step cases 8 runs left total-variation errors up to 0.67
-            and 16 up to 0.02 (README, "Bounded runs").
+            for the exact filter, 0 for no novel task. Default 256, the
+            setting the tracking suite validates: in the grid world it labels
+            at least 99.5 % of steps as 2,048 runs do, where 32 runs lose the
+            novel task for most of a 900-step visit (README, "Bounded runs").
 
         Raises
         ------
