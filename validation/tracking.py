@@ -93,10 +93,11 @@ EPSILON = 0.1
 #: time of a novel visit stays uncertain for as long as the agent meets only rewards that
 #: every task shares (walls), so many runs are nearly equally probable; keeping too few
 #: drops the one that entered at the switch, and the filter then misses the novel task for
-#: the rest of the visit. Against 2,048 runs in float64 (seed 0, slip 0.01, h = 1e-3), the
-#: share of steps labelled alike, lowest run: quick 32 runs 0.946, 128 0.995, 256 1.0;
-#: paper (12 runs of 20,000 steps) 32 0.951, 128 0.975, 256 0.995, 512 0.9998. Over the whole
-#: paper profile 256 runs still fall to 0.981 in one run of 108 (README, "Bounded runs").
+#: the rest of the visit. In float64 (seed 0, slip 0.01, h = 1e-3), the share of steps
+#: labelled as by the largest filter, lowest run: quick (against 1,024 runs) 32 runs 0.946,
+#: 128 0.995, 256 1.0; paper (12 runs of 20,000 steps, against 2,048) 32 0.951, 128 0.975,
+#: 256 0.995, 512 0.9998. Over the whole paper profile 256 runs still fall to 0.981 in one
+#: run of 108 (README, "Bounded runs").
 NUM_RUNS = 256
 #: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS
 #: costs: in the measurements above 1,024 runs label every step as 2,048 do, and their log

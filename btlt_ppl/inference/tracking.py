@@ -301,9 +301,11 @@ class Tracker:
         num_runs : int
             :math:`R \ge 0`, the novel runs kept; at least the number of rewards
             for the exact filter, 0 for no novel task. Default 256, the
-            setting the tracking suite validates: in the grid world it labels
-            at least 99.5 % of steps as 2,048 runs do, where 32 runs lose the
-            novel task for most of a 900-step visit (README, "Bounded runs").
+            setting the tracking suite validates: in its grid world it labels
+            at least 99 % of steps as 1,024 runs do in every run of the quick
+            profile and in 107 of the paper profile's 108 (0.981 in the
+            last), where 32 runs lose the novel task for hundreds of steps of
+            a visit (README, "Bounded runs").
 
         Raises
         ------
@@ -413,8 +415,15 @@ class Tracker:
         return pred_lib, pred_runs, pred_new
 
     def _run_stats_at(self, state: TrackerState, key, run_entry) -> RewardStats:
-        valid = state.stats_entry[key] == run_entry
-        return RewardStats(*(jnp.where(valid, x[key], 0.0) for x in state.run_stats))
+        # The key's rows are materialised before the in-place writes of
+        # _advanced: without the barrier XLA re-reads them from the [P, R]
+        # buffers after the write and copies those buffers at every step to
+        # keep the old values alive, O(P R) per reward (as Localizer.update).
+        stats, entry = jax.lax.optimization_barrier(
+            (RewardStats(*(x[key] for x in state.run_stats)), state.stats_entry[key])
+        )
+        valid = entry == run_entry
+        return RewardStats(*(jnp.where(valid, x, 0.0) for x in stats))
 
     def step(self, state: TrackerState, key, reward) -> tuple[TrackerState, TrackerInfo]:
         r"""One reward at flat ``key``: the forward recursion (module docstring), with what it saw.
