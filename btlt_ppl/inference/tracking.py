@@ -414,14 +414,21 @@ class Tracker:
         pred_new = jnp.where(first, self.log_init[n], move.log_move + logsumexp(lib))
         return pred_lib, pred_runs, pred_new
 
-    def _run_stats_at(self, state: TrackerState, key, run_entry) -> RewardStats:
-        # The key's rows are materialised before the in-place writes of
-        # _advanced: without the barrier XLA re-reads them from the [P, R]
-        # buffers after the write and copies those buffers at every step to
-        # keep the old values alive, O(P R) per reward (as Localizer.update).
-        stats, entry = jax.lax.optimization_barrier(
-            (RewardStats(*(x[key] for x in state.run_stats)), state.stats_entry[key])
-        )
+    @staticmethod
+    def _key_rows(state: TrackerState, key) -> tuple[RewardStats, jnp.ndarray]:
+        """Every run's statistics at ``key`` and the entries that wrote them (``[R]`` each), gathered once a step.
+
+        Materialised before the in-place writes of :meth:`_advanced`: without
+        the barrier XLA re-reads them from the ``[P, R]`` buffers after the
+        write and copies those buffers at every step to keep the old values
+        alive, ``O(P R)`` per reward (as ``Localizer.update`` once did).
+        """
+        return jax.lax.optimization_barrier((RewardStats(*(x[key] for x in state.run_stats)), state.stats_entry[key]))
+
+    @staticmethod
+    def _run_stats(rows: tuple[RewardStats, jnp.ndarray], run_entry) -> RewardStats:
+        """The statistics of the runs ``run_entry`` in the key's ``rows``: zero where another run wrote them."""
+        stats, entry = rows
         valid = entry == run_entry
         return RewardStats(*(jnp.where(valid, x, 0.0) for x in stats))
 
@@ -447,9 +454,8 @@ class Tracker:
             return self._advanced(state, joint_lib - log_increment, state.run_entry, key, reward, log_increment), info
         prior = NormalGamma(*(x[key] for x in self.novel_prior))
         runs_prior = NormalGamma(*(jnp.broadcast_to(x, (self.num_runs,)) for x in prior))
-        emit_runs = log_predictive_density(
-            posterior(runs_prior, self._run_stats_at(state, key, state.run_entry)), reward
-        )
+        rows = self._key_rows(state, key)
+        emit_runs = log_predictive_density(posterior(runs_prior, self._run_stats(rows, state.run_entry)), reward)
         emit_new = log_predictive_density(prior, reward)
         joint_runs = pred_runs + emit_runs
         joint_new = pred_new + emit_new
@@ -470,13 +476,13 @@ class Tracker:
             log_increment=log_increment,
             log_pruned=log_pruned,
         )
-        return self._advanced(state, log_prob, run_entry, key, reward, log_increment), info
+        return self._advanced(state, log_prob, run_entry, key, reward, log_increment, rows), info
 
-    def _advanced(self, state, log_prob, run_entry, key, reward, log_increment) -> TrackerState:
-        """The state after the step: every run's statistics at ``key`` gain ``reward``."""
+    def _advanced(self, state, log_prob, run_entry, key, reward, log_increment, rows=None) -> TrackerState:
+        """The state after the step: every run's statistics at ``key`` (their ``rows``) gain ``reward``."""
         run_stats, stats_entry = state.run_stats, state.stats_entry
         if self.num_runs > 0:
-            new = add_reward(self._run_stats_at(state, key, run_entry), reward)
+            new = add_reward(self._run_stats(rows, run_entry), reward)
             run_stats = RewardStats(*(x.at[key].set(v) for x, v in zip(run_stats, new)))
             stats_entry = stats_entry.at[key].set(run_entry)
         return TrackerState(

@@ -1,11 +1,10 @@
 """The anytime update touches one key per reward (O(n_tasks)) and its float32 sums do not drift."""
 
-import re
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from compiled_scan import scan_body_copies
 
 from btlt_ppl import NormalGamma
 from btlt_ppl.inference import Localizer, across_library_prior
@@ -47,20 +46,6 @@ def key_sized_ops(jaxpr, size):
     return found
 
 
-def scan_body_copies(step_fn, localizer, size):
-    """The ``copy`` instructions of ``size``-element buffers in the compiled scan of ``step_fn``."""
-    pairs = jnp.zeros(16, jnp.int32)
-    rewards = jnp.zeros(16, localizer.tables.theta.dtype)
-
-    def run(pairs, rewards):
-        return jax.lax.scan(lambda s, x: (step_fn(s, *x), None), localizer.init(), (pairs, rewards))[0]
-
-    hlo = jax.jit(run).lower(pairs, rewards).compile().as_text()
-    body = re.search(r"while\(.*body=%?([\w.\-]+)", hlo).group(1)
-    computation = re.search(rf"^%?{re.escape(body)} .*?^}}", hlo, re.DOTALL | re.MULTILINE).group(0)
-    return re.findall(rf"= \w+\[{size}\]\{{0\}} copy\(", computation)
-
-
 @pytest.fixture(scope="module")
 def localizer32():
     library = make_library(jnp.float32)
@@ -85,8 +70,13 @@ def test_the_jaxpr_check_catches_a_masked_update_over_all_keys(localizer32):
     assert not set(key_sized_ops(jaxpr, NUM_KEYS)) <= ONE_KEY_PRIMITIVES
 
 
+def updates(localizer):
+    """The arguments of :func:`scan_body_copies` for 16 updates of ``localizer``."""
+    return localizer.init(), (jnp.zeros(16, jnp.int32), jnp.zeros(16, localizer.tables.theta.dtype)), (NUM_KEYS,)
+
+
 def test_compiled_scan_of_update_copies_no_key_sized_buffer(localizer32):
-    assert scan_body_copies(localizer32.update, localizer32, NUM_KEYS) == []
+    assert scan_body_copies(localizer32.update, *updates(localizer32)) == []
 
 
 def test_the_copy_check_catches_a_step_that_keeps_the_old_statistics_alive(localizer32):
@@ -95,7 +85,7 @@ def test_the_copy_check_catches_a_step_that_keeps_the_old_statistics_alive(local
         new = localizer32.update(state, pair, reward)
         return new._replace(log_lik_novel=new.log_lik_novel + state.stats.mean[(pair + 1) % NUM_KEYS])
 
-    assert scan_body_copies(step, localizer32, NUM_KEYS)
+    assert scan_body_copies(step, *updates(localizer32))
 
 
 @pytest.fixture(scope="module")
