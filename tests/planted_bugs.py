@@ -26,8 +26,8 @@ from typing import NamedTuple
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: The tests run against every mutant: the math, the localizer, the episodes, the counterexamples and
-#: the ESS that the MCMC z-test reads.
+#: The tests run against every mutant: the math, the localizer, the episodes, the counterexamples,
+#: the ESS that the MCMC z-test reads and the tracking filter.
 TESTS = tuple(
     str(path.relative_to(ROOT))
     for name in (
@@ -39,6 +39,7 @@ TESTS = tuple(
         "test_rollout.py",
         "test_evidence_direction.py",
         "test_ess.py",
+        "test_tracking.py",
     )
     for path in sorted((ROOT / "tests").rglob(name))
 )
@@ -148,6 +149,18 @@ BUGS = (
         "btlt_ppl/testing/ess.py",
         "    tau = np.maximum(tau, 1 / np.log10(size))",
         "    tau = tau",
+    ),
+    Bug(
+        "tracking_count_table_off_by_one",
+        "btlt_ppl/inference/tracking.py",
+        "    index = jnp.minimum(count, _RATIO_COUNTS - 1).astype(jnp.int32)",
+        "    index = jnp.minimum(count + 1, _RATIO_COUNTS - 1).astype(jnp.int32)",
+    ),
+    Bug(
+        "tracking_count_table_in_whole_counts",
+        "btlt_ppl/inference/tracking.py",
+        "    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype) / 2)",
+        "    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype))",
     ),
 )
 

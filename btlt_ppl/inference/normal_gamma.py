@@ -447,7 +447,7 @@ def log_marginal_likelihood(prior: NormalGamma, stats: RewardStats):
     )
 
 
-def log_predictive_density(ng: NormalGamma, reward, *, series_only: bool = False):
+def log_predictive_density(ng: NormalGamma, reward, *, series_only: bool = False, log_ratio=None):
     r"""Log density of one new reward under the predictive of ``ng``.
 
     .. math::
@@ -458,12 +458,15 @@ def log_predictive_density(ng: NormalGamma, reward, *, series_only: bool = False
         - \left(\alpha + \frac12\right)\log\!\left(1 + \frac{\tau (r - \theta)^2}{2\beta(\tau + 1)}\right),
 
     with the normaliser from :func:`log_gamma_half_ratio` (``series_only``: every
-    :math:`\alpha \ge 20`, passed on).
+    :math:`\alpha \ge 20`, passed on), or ``log_ratio`` where the caller has
+    it already (the tracking filter looks it up by count).
     """
     theta, tau, alpha, beta = ng
     spread = 2 * beta * (tau + 1) / tau
+    if log_ratio is None:
+        log_ratio = log_gamma_half_ratio(alpha, series_only=series_only)
     return (
-        log_gamma_half_ratio(alpha, series_only=series_only)
+        log_ratio
         - 0.5 * jnp.log(jnp.pi * spread)
         - (alpha + 0.5) * jnp.log1p((reward - theta) ** 2 / spread)
     )

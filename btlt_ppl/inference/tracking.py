@@ -65,7 +65,8 @@ with its own per-key statistics since its entry. One step,
 where :math:`f_s` is state :math:`s`'s predictive at :math:`k_t` (the first line
 uses :math:`\sum_s p_{t-1}(s) = 1`). Its cost is :math:`O(n + R)` per reward
 with :math:`R` = ``num_runs``: one gathered row of the library tables and one
-predictive per run; no per-key work. With ``num_runs`` at least the number of
+predictive per run, whose log-gamma normaliser is read from a table over the
+runs' counts at the key (the runs share the key's prior shape); no per-key work. With ``num_runs`` at least the number of
 rewards it is exact: its :math:`\sum_t \log p(r_t \mid r_{<t})` is the log
 marginal likelihood of the model (checked against NumPyro's enumeration of
 :func:`btlt_ppl.models.tracking.tracking_model` and against brute-force
@@ -101,6 +102,7 @@ from jax.scipy.special import logsumexp
 
 from btlt_ppl.inference.checks import check_in_open_interval, concrete
 from btlt_ppl.inference.normal_gamma import (
+    SERIES_FROM,
     NormalGamma,
     RewardStats,
     add_reward,
@@ -455,7 +457,11 @@ class Tracker:
         prior = NormalGamma(*(x[key] for x in self.novel_prior))
         runs_prior = NormalGamma(*(jnp.broadcast_to(x, (self.num_runs,)) for x in prior))
         rows = self._key_rows(state, key)
-        emit_runs = log_predictive_density(posterior(runs_prior, self._run_stats(rows, state.run_entry)), reward)
+        stats = self._run_stats(rows, state.run_entry)
+        runs_post = posterior(runs_prior, stats)
+        emit_runs = log_predictive_density(
+            runs_post, reward, log_ratio=_log_ratio_by_count(prior.alpha, stats.count, runs_post.alpha)
+        )
         emit_new = log_predictive_density(prior, reward)
         joint_runs = pred_runs + emit_runs
         joint_new = pred_new + emit_new
@@ -537,6 +543,28 @@ class Tracker:
     def best_task(self, state: TrackerState):
         r""":math:`\arg\max_j P(T_t = j \mid r_{1:t})`; :math:`n` (the last index) is the novel task."""
         return jnp.argmax(self.posterior(state))
+
+
+#: Counts looked up in :func:`_log_ratio_by_count`'s table: from this count on every
+#: shape :math:`\alpha_0 + n/2` of a prior with :math:`\alpha_0 > 0` is on the series.
+_RATIO_COUNTS = int(2 * SERIES_FROM)
+
+
+def _log_ratio_by_count(alpha0, count, alpha):
+    r""":func:`~btlt_ppl.inference.normal_gamma.log_gamma_half_ratio` of the runs' shapes :math:`\alpha = \alpha_0 + n/2` at one key.
+
+    Every run at a key shares the prior shape :math:`\alpha_0` and differs only
+    in its count :math:`n`, so below :math:`n` = ``_RATIO_COUNTS`` the value is
+    read from a table over the counts, one log-gamma pair per count instead of
+    per run (two log-gamma functions per run were a fifth of a step at 256
+    runs); from there on :math:`\alpha \ge 20` and the series alone applies.
+    The table's shapes are computed as :func:`~btlt_ppl.inference.normal_gamma.posterior`
+    computes ``alpha``, so the values are those of the direct call bit for bit
+    (``tests/inference/test_tracking.py``).
+    """
+    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype) / 2)
+    index = jnp.minimum(count, _RATIO_COUNTS - 1).astype(jnp.int32)
+    return jnp.where(count < _RATIO_COUNTS, table[index], log_gamma_half_ratio(alpha, series_only=True))
 
 
 jax.tree_util.register_dataclass(

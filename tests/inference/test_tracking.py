@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import special, stats
 
-from btlt_ppl.inference.normal_gamma import NormalGamma
-from btlt_ppl.inference.tracking import Tracker, forward, switch_log_evidence
+from btlt_ppl.inference.normal_gamma import NormalGamma, log_gamma_half_ratio
+from btlt_ppl.inference.tracking import Tracker, _log_ratio_by_count, forward, switch_log_evidence
 from btlt_ppl.inference.tracking_offline import sample_paths, smooth, switch_points, viterbi
 from btlt_ppl.models.tracking import enumerated_log_evidence
 
@@ -201,6 +201,38 @@ def test_library_known_is_close_to_a_shared_library_draw_when_the_library_is_tho
     # Treating the library as known drops a term of order (target rewards per key) / tau: it falls
     # 100-fold when tau grows 100-fold (a factor 2 either way allowed for the posterior's own shift).
     assert gaps[0] > 0 and 0.005 < gaps[1] / gaps[0] < 0.02
+
+
+@pytest.mark.parametrize("alpha0", [0.3, 2.0, 19.7, 5000.0])
+def test_a_run_s_emission_is_the_scipy_student_t_predictive_below_and_past_the_count_table(alpha0):
+    # One key, so the run that entered at step 0 (slot 0: no run is dropped with 60 slots) has
+    # counts 0..59 there, across the table of 40 counts and, for a small shape, across alpha = 20.
+    rng = np.random.default_rng(7)
+    steps, theta, tau, beta = 60, 0.4, 1.5, 2.0 * alpha0
+    library = NormalGamma(rng.normal(0, 1, (2, 1)), np.full((2, 1), 5.0), np.full((2, 1), 4.0), np.full((2, 1), 3.0))
+    novel = NormalGamma(np.array([theta]), np.array([tau]), np.array([alpha0]), np.array([beta]))
+    rewards = rng.normal(1.0, 1.0, steps)
+    tracker = Tracker.build(library, 0.01, novel_prior=novel, num_runs=steps)
+    got = np.asarray(forward(tracker, np.zeros(steps, int), rewards)[1].log_emission)[:, 2]
+    want = []
+    for t in range(steps):
+        x, n = rewards[:t], t
+        mean = x.mean() if n else 0.0
+        tau_n, alpha_n = tau + n, alpha0 + n / 2
+        theta_n = (tau * theta + n * mean) / tau_n
+        beta_n = beta + 0.5 * np.sum((x - mean) ** 2) + tau * n * (mean - theta) ** 2 / (2 * tau_n)
+        want.append(stats.t(2 * alpha_n, theta_n, np.sqrt(beta_n * (tau_n + 1) / (alpha_n * tau_n))).logpdf(rewards[t]))
+    np.testing.assert_allclose(got, want, rtol=0, atol=EXACT)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_the_count_table_gives_the_direct_log_gamma_ratio_bit_for_bit(dtype):
+    count = jnp.arange(120, dtype=dtype)
+    for alpha0 in (0.3, 2.0, 19.7, 5000.0):
+        alpha = jnp.asarray(alpha0, dtype) + count / 2
+        got = jax.jit(_log_ratio_by_count)(jnp.asarray(alpha0, dtype), count, alpha)
+        assert got.dtype == dtype
+        np.testing.assert_array_equal(got, jax.jit(log_gamma_half_ratio)(alpha))
 
 
 def test_update_is_jittable_and_vmaps_over_switch_probs():
