@@ -27,7 +27,7 @@ from typing import NamedTuple
 ROOT = Path(__file__).resolve().parent.parent
 
 #: The tests run against every mutant: the math, the localizer, the episodes, the counterexamples,
-#: the ESS that the MCMC z-test reads and the tracking filter.
+#: the ESS that the MCMC z-test reads, the tracking filter and the tracking suite's baselines.
 TESTS = tuple(
     str(path.relative_to(ROOT))
     for name in (
@@ -40,6 +40,7 @@ TESTS = tuple(
         "test_evidence_direction.py",
         "test_ess.py",
         "test_tracking.py",
+        "test_tracking_suite.py",
     )
     for path in sorted((ROOT / "tests").rglob(name))
 )
@@ -161,6 +162,12 @@ BUGS = (
         "btlt_ppl/inference/tracking.py",
         "    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype) / 2)",
         "    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype))",
+    ),
+    Bug(
+        "restarted_localizer_keeps_the_old_epoch_s_statistics",
+        "validation/tracking.py",
+        "x.at[k].set(jnp.where(stale, f[k], x[k]))",
+        "x.at[k].set(x[k])",
     ),
 )
 

@@ -228,18 +228,36 @@ def _filter_labels(tracker: Tracker, keys, rewards, grid):
 
 @jax.jit
 def _localizer_labels(localizer, keys, rewards, window):
-    """Labels ``[T]`` of the localizer restarted every ``window`` steps, or (``window = 0``) when its novelty test fires."""
+    """Labels ``[T]`` of the localizer restarted every ``window`` steps, or (``window = 0``) when its novelty test fires.
 
-    def body(state, xs):
+    A restart costs ``O(n_tasks)``, not ``O(P)``: it resets the running sums
+    and starts a new epoch, and a key's statistics are reset at its first
+    reward of the epoch (``Localizer.update`` reads and writes only the
+    rewarded key's statistics, the posterior only the sums). Resetting the
+    whole state at every step, as a select of ``init()`` over it, moved all
+    ``P`` statistics of every run at every step.
+    """
+    fresh = localizer.init()
+    sums = fresh._replace(stats=None)
+
+    def restarted(state, now):
+        reset = jax.tree.map(lambda a, b: jnp.where(now, a, b), sums, state._replace(stats=None))
+        return reset._replace(stats=state.stats)
+
+    def body(carry, xs):
+        state, epoch, key_epoch = carry
         t, k, r = xs
-        state = jax.tree.map(lambda a, b: jnp.where((window > 0) & (t % jnp.maximum(window, 1) == 0), a, b),
-                             localizer.init(), state)
-        state = localizer.update(state, k, r)
+        now = (window > 0) & (t % jnp.maximum(window, 1) == 0)
+        state, epoch = restarted(state, now), epoch + now
+        stale = key_epoch[k] != epoch
+        stats = RewardStats(*(x.at[k].set(jnp.where(stale, f[k], x[k])) for x, f in zip(state.stats, fresh.stats)))
+        state = localizer.update(state._replace(stats=stats), k, r)
         label = jnp.argmax(localizer.novelty_posterior(state)).astype(jnp.int8)
         fired = (window == 0) & localizer.is_novel(state)
-        return jax.tree.map(lambda a, b: jnp.where(fired, a, b), localizer.init(), state), label
+        return (restarted(state, fired), epoch + fired, key_epoch.at[k].set(epoch)), label
 
-    return jax.lax.scan(body, localizer.init(), (jnp.arange(keys.shape[0]), keys, rewards))[1]
+    init = (fresh, jnp.zeros((), jnp.int32), jnp.zeros(localizer.num_pairs, jnp.int32))
+    return jax.lax.scan(body, init, (jnp.arange(keys.shape[0]), keys, rewards))[1]
 
 
 @jax.jit

@@ -148,6 +148,38 @@ def test_segment_scores_are_summed_student_t_predictives_and_sequential_novel_up
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("window", [0, 25, 60])
+def test_restarted_localizer_labels_are_those_of_a_fresh_localizer_from_each_restart(window):
+    # Reference: a Python loop that starts a new Localizer.init() at every restart (every
+    # `window` steps, or after the step at which the novelty test fires), so every key's
+    # statistics are those since the restart; the suite's epochs must label every step alike.
+    from btlt_ppl.inference.localizer import Localizer
+    from btlt_ppl.inference.normal_gamma import NormalGamma
+    from btlt_ppl.inference.priors import across_library_prior
+
+    rng = np.random.default_rng(11)
+    num_tasks, num_keys, num_steps = 3, 4, 150
+    means = rng.normal(0, 2, (num_tasks, num_keys))
+    library = NormalGamma(means, np.full(means.shape, 200.0), np.full(means.shape, 100.0), np.full(means.shape, 100.0))
+    localizer = Localizer.build(library, across_library_prior(library), novelty_min_samples=3)
+    keys = rng.integers(0, num_keys, num_steps)
+    # Task 0, then a task far from the library (the test fires), then task 2.
+    truth = np.where(np.arange(num_steps) < 50, means[0, keys], np.where(np.arange(num_steps) < 100, 8.0, means[2, keys]))
+    rewards = truth + rng.normal(0, 1, num_steps)
+    update = jax.jit(localizer.update)
+    state, want, restarts = localizer.init(), [], 0
+    for t, (k, r) in enumerate(zip(keys, rewards)):
+        if window and t % window == 0:
+            state = localizer.init()
+        state = update(state, k, r)
+        want.append(int(np.argmax(localizer.novelty_posterior(state))))
+        if not window and bool(localizer.is_novel(state)):
+            state, restarts = localizer.init(), restarts + 1
+    got = np.asarray(tracking._localizer_labels(localizer, keys, rewards, window))
+    np.testing.assert_array_equal(got, want)
+    assert window or restarts >= 2, "the novelty test must fire for the restarts to be tested"
+
+
 def test_pelt_breakpoints_prune_no_candidate_that_ruptures_keeps():
     # A signal of many small shifts, found by search, on which pruning at half
     # the penalty (a candidate dropped too early) changes the segmentation;
