@@ -66,9 +66,10 @@ where :math:`f_s` is state :math:`s`'s predictive at :math:`k_t` (the first line
 uses :math:`\sum_s p_{t-1}(s) = 1`). Its cost is :math:`O(n + R)` per reward
 with :math:`R` = ``num_runs``: one gathered row of the library tables and one
 predictive per run, whose log-gamma normaliser is read from a table over the
-runs' counts at the key (the runs share the key's prior shape); no per-key work. With ``num_runs`` at least the number of
-rewards it is exact: its :math:`\sum_t \log p(r_t \mid r_{<t})` is the log
-marginal likelihood of the model (checked against NumPyro's enumeration of
+runs' counts at the key (the runs share the key's prior shape); no per-key
+work. With ``num_runs`` at least the number of rewards it is exact: its
+:math:`\sum_t \log p(r_t \mid r_{<t})` is the log marginal likelihood of the
+model (checked against NumPyro's enumeration of
 :func:`btlt_ppl.models.tracking.tracking_model` and against brute-force
 enumeration of every task path). With fewer it keeps the ``num_runs`` most
 probable runs: a new run replaces the least probable one when it is more
