@@ -249,12 +249,18 @@ def _localizer_labels(localizer, keys, rewards, window):
         t, k, r = xs
         now = (window > 0) & (t % jnp.maximum(window, 1) == 0)
         state, epoch = restarted(state, now), epoch + now
-        stale = key_epoch[k] != epoch
-        stats = RewardStats(*(x.at[k].set(jnp.where(stale, f[k], x[k])) for x, f in zip(state.stats, fresh.stats)))
+        # The barriers order the key's reads before the writes, as in Localizer.update (with
+        # `epoch` through the first, so that its write waits for the read): else XLA copies the
+        # [P] buffers at every step to keep the old values alive.
+        written, rows, epoch = jax.lax.optimization_barrier(
+            (key_epoch[k], RewardStats(*(x[k] for x in state.stats)), epoch))
+        stale = written != epoch
+        stats = RewardStats(*(x.at[k].set(jnp.where(stale, f[k], v)) for x, v, f in zip(state.stats, rows, fresh.stats)))
+        stats, key_epoch = jax.lax.optimization_barrier((stats, key_epoch.at[k].set(epoch)))
         state = localizer.update(state._replace(stats=stats), k, r)
         label = jnp.argmax(localizer.novelty_posterior(state)).astype(jnp.int8)
         fired = (window == 0) & localizer.is_novel(state)
-        return (restarted(state, fired), epoch + fired, key_epoch.at[k].set(epoch)), label
+        return (restarted(state, fired), epoch + fired, key_epoch), label
 
     init = (fresh, jnp.zeros((), jnp.int32), jnp.zeros(localizer.num_pairs, jnp.int32))
     return jax.lax.scan(body, init, (jnp.arange(keys.shape[0]), keys, rewards))[1]
