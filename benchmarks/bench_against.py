@@ -7,7 +7,9 @@ stop 40 while the Python gauge read the same. An absolute figure in
 This script measures the one ratio that does not drift: the same rollout, in
 this tree and in ``--commit``'s (a temporary ``git worktree``), each in a
 fresh process, the two alternated ``--rounds`` times, so that each round's
-two processes share one stretch of the machine's time.
+two processes share one stretch of the machine's time; the order within a
+round alternates too (this tree first in even rounds, ``--commit``'s in odd
+ones), so that a steady drift through the sitting biases neither side.
 
 The rollout is ``bench_rollout.py``'s ``pair_final`` run, which every commit
 since ``c3a9975`` (which added ``record=``) can run; run at ``8af38d3`` and
@@ -86,7 +88,13 @@ def _time_tree(tree: Path, seeds: int, steps: int, repeats: int) -> dict:
 
 
 def _alternate(commit: str, args) -> list:
-    """``args.rounds`` rounds, each this tree's process and then ``commit``'s (in a temporary worktree)."""
+    """``args.rounds`` rounds of one process of this tree and one of ``commit``'s (in a temporary worktree).
+
+    Even rounds (0, 2, ...) run this tree first, odd rounds ``commit`` first,
+    so that a machine that speeds up or slows down through the sitting does
+    not favour the side that always runs first; each round's ``first`` says
+    which ran first.
+    """
     with tempfile.TemporaryDirectory() as tmp:
         other = Path(tmp) / "tree"
         subprocess.run(
@@ -94,10 +102,15 @@ def _alternate(commit: str, args) -> list:
         )
         try:
             rounds = []
-            for _ in range(args.rounds):
-                mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
-                theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
-                rounds.append({"this_tree": mine, "commit": theirs})
+            for r in range(args.rounds):
+                # ABBA order: a drift within the sitting then slows each side alike.
+                if r % 2 == 0:
+                    mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
+                    theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
+                else:
+                    theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
+                    mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
+                rounds.append({"first": "this_tree" if r % 2 == 0 else "commit", "this_tree": mine, "commit": theirs})
                 print(f"this tree {mine['best_ns']:.1f} ns, {commit} {theirs['best_ns']:.1f} ns an agent-step", file=sys.stderr)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, check=False)
@@ -137,6 +150,7 @@ def main() -> int:
     for side in ("this_tree", "commit"):
         result[f"{side}_best_ns"] = [r[side]["best_ns"] for r in rounds]
         result[f"{side}_median_ns"] = [r[side]["median_ns"] for r in rounds]
+    result["first_per_round"] = [r["first"] for r in rounds]
     result["ratio_per_round"] = [c / t for c, t in zip(result["commit_best_ns"], result["this_tree_best_ns"])]
     result["ratio_median"] = statistics.median(result["ratio_per_round"])
     print(json.dumps(result, indent=2))
