@@ -104,13 +104,10 @@ def _alternate(commit: str, args) -> list:
             rounds = []
             for r in range(args.rounds):
                 # ABBA order: a drift within the sitting then slows each side alike.
-                if r % 2 == 0:
-                    mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
-                    theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
-                else:
-                    theirs = _time_tree(other, args.seeds, args.steps, args.repeats)
-                    mine = _time_tree(ROOT, args.seeds, args.steps, args.repeats)
-                rounds.append({"first": "this_tree" if r % 2 == 0 else "commit", "this_tree": mine, "commit": theirs})
+                order = [("this_tree", ROOT), ("commit", other)][:: -1 if r % 2 else 1]
+                timed = {side: _time_tree(tree, args.seeds, args.steps, args.repeats) for side, tree in order}
+                rounds.append({"first": order[0][0], **timed})
+                mine, theirs = timed["this_tree"], timed["commit"]
                 print(f"this tree {mine['best_ns']:.1f} ns, {commit} {theirs['best_ns']:.1f} ns an agent-step", file=sys.stderr)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(other)], cwd=ROOT, check=False)

@@ -166,7 +166,7 @@ BUGS = (
     Bug(
         "restarted_localizer_keeps_the_old_epoch_s_statistics",
         "validation/tracking.py",
-        "x.at[k].set(jnp.where(stale, f[k], v))",
+        "x.at[k].set(jnp.where(stale, e, v))",
         "x.at[k].set(v)",
     ),
 )

@@ -69,6 +69,7 @@ from btlt_ppl.envs.suites import four_corner_suite
 from btlt_ppl.inference.normal_gamma import (
     NormalGamma,
     RewardStats,
+    empty_stats,
     log_marginal_likelihood,
     log_predictive_density,
 )
@@ -239,6 +240,7 @@ def _localizer_labels(localizer, keys, rewards, window):
     """
     fresh = localizer.init()
     sums = fresh._replace(stats=None)
+    empty = empty_stats(dtype=fresh.stats.mean.dtype)  # a key's statistics at its first reward of an epoch
 
     def restarted(state, now):
         reset = jax.tree.map(lambda a, b: jnp.where(now, a, b), sums, state._replace(stats=None))
@@ -255,7 +257,7 @@ def _localizer_labels(localizer, keys, rewards, window):
         written, rows, epoch = jax.lax.optimization_barrier(
             (key_epoch[k], RewardStats(*(x[k] for x in state.stats)), epoch))
         stale = written != epoch
-        stats = RewardStats(*(x.at[k].set(jnp.where(stale, f[k], v)) for x, v, f in zip(state.stats, rows, fresh.stats)))
+        stats = RewardStats(*(x.at[k].set(jnp.where(stale, e, v)) for x, v, e in zip(state.stats, rows, empty)))
         stats, key_epoch = jax.lax.optimization_barrier((stats, key_epoch.at[k].set(epoch)))
         state = localizer.update(state._replace(stats=stats), k, r)
         label = jnp.argmax(localizer.novelty_posterior(state)).astype(jnp.int8)
