@@ -103,7 +103,6 @@ def _alternate(commit: str, args) -> list:
         try:
             rounds = []
             for r in range(args.rounds):
-                # ABBA order: a drift within the sitting then slows each side alike.
                 order = [("this_tree", ROOT), ("commit", other)][:: -1 if r % 2 else 1]
                 timed = {side: _time_tree(tree, args.seeds, args.steps, args.repeats) for side, tree in order}
                 rounds.append({"first": order[0][0], **timed})
