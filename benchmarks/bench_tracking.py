@@ -2,8 +2,9 @@
 
 Measured as the best of ``--repeats`` timed runs after one compiling run:
 ``Tracker.update`` inside ``lax.scan``, one agent, 3,200 transition-sized keys,
-at 14 and 1,000 library tasks, with 256 novel runs kept (``Tracker.build``'s
-default and the tracking suite's setting), with 8, and without the novel task,
+at 14 and 1,000 library tasks, with 512 novel runs kept (``Tracker.build``'s
+default and the tracking suite's setting), with 256 (the default until stop 46),
+with 8, and without the novel task,
 in float32 and float64 (updates per second).
 
 Usage: ``python benchmarks/bench_tracking.py [--steps N] [--repeats R]``.
@@ -62,7 +63,7 @@ def main(argv=None) -> dict:
     for dtype in (jnp.float32, jnp.float64):
         rewards = jnp.asarray(rng.normal(0, 1, args.steps), dtype)
         for num_tasks in (14, 1000):
-            for num_runs in (256, 8, 0):
+            for num_runs in (512, 256, 8, 0):
                 tracker = make_tracker(num_tasks, num_runs, dtype)
                 seconds = best_seconds(run, tracker, keys, rewards, repeats=args.repeats)
                 name = f"{jnp.dtype(dtype).name}/tasks_{num_tasks}/runs_{num_runs}"

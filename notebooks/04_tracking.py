@@ -85,7 +85,7 @@ pair, outcome, reward = switching_rollout(jax.random.key(0), params, jnp.asarray
                                           jnp.asarray(truth), library.world)
 keys = key_index(library.world, "transition", pair, outcome)
 posteriors = NormalGamma(*(jnp.asarray(x) for x in library.posterior))
-tracker = Tracker.build(posteriors, SWITCH_PROB)  # keeps 256 novel runs, the validated default
+tracker = Tracker.build(posteriors, SWITCH_PROB)  # keeps 512 novel runs, the validated default
 final, record = forward(tracker, keys, reward)
 print(f"log p(r_1:T) = {float(final.log_evidence):.1f}")
 

@@ -97,13 +97,18 @@ EPSILON = 0.1
 #: the rest of the visit. In float64 (seed 0, slip 0.01, h = 1e-3), the share of steps
 #: labelled as by the largest filter, lowest run: quick (against 1,024 runs) 32 runs 0.946,
 #: 128 0.995, 256 1.0; paper (12 runs of 20,000 steps, against 2,048) 32 0.951, 128 0.975,
-#: 256 0.995, 512 0.9998. Over the whole paper profile 256 runs still fall to 0.981 in one
-#: run of 108 (README, "Bounded runs").
-NUM_RUNS = 256
+#: 256 0.995, 512 0.9998. Over the whole of each profile (seed 0, against 1,024 runs), lowest
+#: run: quick (18 runs) 256 and 512 runs 1.0; paper (108 runs) 256 runs 0.981 (slip 0.2,
+#: h = 1e-3, a novel visit the filter takes 1,750 steps to see), 512 runs 0.99905 (README,
+#: "Bounded runs").
+NUM_RUNS = 512
 #: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS
 #: costs: in the measurements above 1,024 runs label every step as 2,048 do, and their log
 #: evidences differ by at most 1e-4 nats (128 runs, the reference before, by up to 7.5).
 REFERENCE_RUNS = 1024
+#: Runs filtered in one vmapped call (:func:`_runs_filter_labels`); 4 keeps a paper cell's
+#: filters to about 3.3 GB (float64, 6 h, 9,600 keys, 512 runs), 12 at once needed 10 GB.
+RUN_CHUNK = 4
 NOVEL_POOL = 8
 CLIP = 10.0
 #: "Most runs" for the recovered h: a rate estimated from the 5-50 switches of
@@ -225,6 +230,18 @@ def _filter_labels(tracker: Tracker, keys, rewards, grid):
 
     states, (labels, pruned) = jax.lax.scan(body, init, (keys, rewards))
     return labels.T, states.log_evidence, pruned.max(0)
+
+
+def _runs_filter_labels(tracker: Tracker, keys, rewards, grid):
+    """:func:`_filter_labels` of every run ``[runs, T]``, vmapped over ``RUN_CHUNK`` runs at a time.
+
+    A filter's state holds ``[keys, num_runs]`` statistics for each run and
+    :math:`h`, so the paper profile's 12 runs x 6 h at 512 runs held about
+    10 GB at once; in chunks the outputs are the same bit for bit and as fast.
+    """
+    parts = [jax.vmap(_filter_labels, (None, 0, 0, None))(tracker, keys[i:i + RUN_CHUNK], rewards[i:i + RUN_CHUNK], grid)
+             for i in range(0, len(keys), RUN_CHUNK)]
+    return jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
 
 
 @jax.jit
@@ -435,11 +452,10 @@ def _grid_node(sizes, seed):
                                               lib.world, sizes["num_steps"]))
             truth, pair, outcome, reward = run(keys)
             keyed = {k: key_index(lib.world, k, pair, outcome) for k in libs}
-            labels, ev, lost = jax.vmap(_filter_labels, (None, 0, 0, None))(trackers["transition"], keyed["transition"], reward, grid)
+            labels, ev, lost = _runs_filter_labels(trackers["transition"], keyed["transition"], reward, grid)
             at_h = trackers["pair"].replace(switch_prob=jnp.asarray(h))
-            pair_labels = jax.vmap(_filter_labels, (None, 0, 0, None))(at_h, keyed["pair"], reward, jnp.asarray([h]))[0][:, 0]
-            wide_labels, wide_ev, _ = jax.vmap(_filter_labels, (None, 0, 0, None))(
-                wide, keyed["transition"], reward, jnp.asarray([h]))
+            pair_labels = _runs_filter_labels(at_h, keyed["pair"], reward, jnp.asarray([h]))[0][:, 0]
+            wide_labels, wide_ev, _ = _runs_filter_labels(wide, keyed["transition"], reward, jnp.asarray([h]))
             truth, labels, ev = np.asarray(truth), np.asarray(labels), np.asarray(ev)
             best = ev.argmax(1)
             ml_h[i, j], log_ev[i, j], pruned[i, j] = grid[best], ev, float(np.asarray(lost).max())

@@ -272,7 +272,7 @@ class Tracker:
     novel_prior: NormalGamma
     log_init: jnp.ndarray
     switch_prob: jnp.ndarray
-    num_runs: int = 256
+    num_runs: int = 512
 
     @classmethod
     def build(
@@ -282,7 +282,7 @@ class Tracker:
         novel_prior: NormalGamma | None = None,
         log_prior=None,
         prior_novel=None,
-        num_runs: int = 256,
+        num_runs: int = 512,
     ) -> Tracker:
         r"""Check the arguments and precompute the library's predictive tables.
 
@@ -303,12 +303,12 @@ class Tracker:
             :math:`\rho = \pi_{n+1} \in (0, 1)`; default :math:`1/(n + 1)`.
         num_runs : int
             :math:`R \ge 0`, the novel runs kept; at least the number of rewards
-            for the exact filter, 0 for no novel task. Default 256, the
+            for the exact filter, 0 for no novel task. Default 512, the
             setting the tracking suite validates: in its grid world it labels
-            at least 99 % of steps as 1,024 runs do in every run of the quick
-            profile and in 107 of the paper profile's 108 (0.981 in the
-            last), where 32 runs lose the novel task for hundreds of steps of
-            a visit (README, "Bounded runs").
+            at least 99.9 % of steps as 1,024 runs do in every run of the
+            quick and paper profiles, where 256 runs fall to 98.1 % in one
+            run of the paper profile's 108 and 32 runs lose the novel task
+            for hundreds of steps of a visit (README, "Bounded runs").
 
         Raises
         ------

@@ -5,6 +5,8 @@ grid, restarted localizers, SBC): minutes on a loaded 2-core machine, so they
 run with ``-m slow``.
 """
 
+import inspect
+
 import jax
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ import pytest
 from btlt_ppl.envs.grid import GridWorld
 from btlt_ppl.envs.gym_env import GridWorldEnv
 from btlt_ppl.envs.suites import four_corner_suite
+from btlt_ppl.inference.tracking import Tracker
 from btlt_ppl.paper_figures import fig_tracking
 from btlt_ppl.validation import tracking
 from btlt_ppl.validation.results import load_result
@@ -42,6 +45,14 @@ def test_tracking_suite_rejects_bad_sizes():
         tracking.run("tiny", switch_prob_grid=[0.1, 0.01])
     with pytest.raises(ValueError, match="slips"):
         tracking.run("tiny", slips=[1.5])
+
+
+def test_tracker_default_keeps_the_runs_the_suite_validates():
+    # The suite's check (`grid/{NUM_RUNS}_runs_agree_with_{REFERENCE_RUNS}`) validates
+    # NUM_RUNS; a user who does not choose gets that setting, not an unchecked one.
+    assert inspect.signature(Tracker.build).parameters["num_runs"].default == tracking.NUM_RUNS
+    assert Tracker.num_runs == tracking.NUM_RUNS
+    assert tracking.REFERENCE_RUNS > tracking.NUM_RUNS
 
 
 @pytest.mark.slow
