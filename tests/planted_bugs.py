@@ -164,6 +164,12 @@ BUGS = (
         "    table = log_gamma_half_ratio(alpha0 + jnp.arange(_RATIO_COUNTS, dtype=alpha.dtype))",
     ),
     Bug(
+        "tracker_default_keeps_fewer_runs_than_the_suite_validates",
+        "btlt_ppl/inference/tracking.py",
+        "        num_runs: int = 512,\n",
+        "        num_runs: int = 256,\n",
+    ),
+    Bug(
         "restarted_localizer_keeps_the_old_epoch_s_statistics",
         "validation/tracking.py",
         "x.at[k].set(jnp.where(stale, e, v))",
