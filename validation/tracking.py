@@ -99,12 +99,13 @@ EPSILON = 0.1
 #: 128 0.995, 256 1.0; paper (12 runs of 20,000 steps, against 2,048) 32 0.951, 128 0.975,
 #: 256 0.995, 512 0.9998. Over the whole of each profile (seed 0, against 1,024 runs), lowest
 #: run: quick (18 runs) 256 and 512 runs 1.0; paper (108 runs) 256 runs 0.981 (slip 0.2,
-#: h = 1e-3, a novel visit the filter takes 1,750 steps to see), 512 runs 0.99905 (README,
+#: h = 1e-3, a novel visit the filter takes about 1,750 steps to see), 512 runs 0.99905 (README,
 #: "Bounded runs").
 NUM_RUNS = 512
 #: The filter with this many runs stands in for the exact one, to measure what keeping NUM_RUNS
 #: costs: in the measurements above 1,024 runs label every step as 2,048 do, and their log
-#: evidences differ by at most 1e-4 nats (128 runs, the reference before, by up to 7.5).
+#: evidences differ by at most 1e-4 nats (128 runs, the reference before, by up to 7.5); in
+#: the paper run where 256 runs fall to 0.981, by 0.003 nats, every step alike.
 REFERENCE_RUNS = 1024
 #: Runs filtered in one vmapped call (:func:`_runs_filter_labels`); 4 keeps a paper cell's
 #: filters to about 3.3 GB (float64, 6 h, 9,600 keys, 512 runs), 12 at once needed 10 GB.
