@@ -166,8 +166,8 @@ BUGS = (
     Bug(
         "tracker_default_keeps_fewer_runs_than_the_suite_validates",
         "btlt_ppl/inference/tracking.py",
-        "        num_runs: int = 512,\n",
-        "        num_runs: int = 256,\n",
+        "NUM_RUNS = 512\n",
+        "NUM_RUNS = 256\n",
     ),
     Bug(
         "restarted_localizer_keeps_the_old_epoch_s_statistics",

@@ -241,6 +241,9 @@ class _Transition(NamedTuple):
 
 
 _STATIC_FIELDS = ("num_runs",)
+#: The novel runs kept unless a caller chooses: the setting the tracking suite validates
+#: (:meth:`Tracker.build`'s ``num_runs``).
+NUM_RUNS = 512
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,7 +275,7 @@ class Tracker:
     novel_prior: NormalGamma
     log_init: jnp.ndarray
     switch_prob: jnp.ndarray
-    num_runs: int = 512
+    num_runs: int = NUM_RUNS
 
     @classmethod
     def build(
@@ -282,7 +285,7 @@ class Tracker:
         novel_prior: NormalGamma | None = None,
         log_prior=None,
         prior_novel=None,
-        num_runs: int = 512,
+        num_runs: int = NUM_RUNS,
     ) -> Tracker:
         r"""Check the arguments and precompute the library's predictive tables.
 
